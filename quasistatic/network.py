@@ -1,0 +1,222 @@
+"""A diluted fiber network on the triangular lattice: which bonds exist, and where nodes are.
+
+Construction (:func:`make_network`):
+
+1. cut one random bond on every fiber (no straight system-spanning fiber survives);
+2. remove random bonds in a random order, pruning (:mod:`quasistatic.pruning`) as it goes,
+   and stop at the first removal that brings the pruned network's connectivity to or below
+   the target ``z``; the achieved ``z`` is reported.
+
+Connectivity ``z = 2 * (active bonds) / (nodes with at least one active bond)``.
+Bending triplets are the consecutive bond pairs of a fiber whose two bonds both exist.
+Everything is seeded with one ``numpy.random.Generator``: same seed, same network.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .energy import EnergyModel
+from .lattice import Box, Lattice, check_width, triangular_lattice
+from .pruning import PruneReport, prune
+
+
+def connectivity(bonds: np.ndarray, active: np.ndarray) -> float:
+    """``z = 2 * n_bonds / n_nodes`` over nodes that keep at least one bond (0 if empty)."""
+    b = bonds[active]
+    if len(b) == 0:
+        return 0.0
+    return 2.0 * len(b) / len(np.unique(b))
+
+
+def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None):
+    """Validate physical parameters before any work; raise ValueError naming the parameter."""
+    if W is not None:
+        check_width(W)
+    if z is not None:
+        if not np.isfinite(z) or not (0.0 < z <= 6.0):
+            raise ValueError(f"z must lie in (0, 6], got z={z}")
+    if mu is not None:
+        if not np.isfinite(mu) or mu <= 0:
+            raise ValueError(f"mu must be a finite number > 0, got mu={mu}")
+    if kappa is not None:
+        if not np.isfinite(kappa) or kappa < 0:
+            raise ValueError(f"kappa must be a finite number >= 0, got kappa={kappa}")
+    if gamma is not None:
+        if not np.isfinite(gamma):
+            raise ValueError(f"gamma must be a finite number, got gamma={gamma}")
+
+
+@dataclass
+class Network:
+    """Topology (active bonds) and state (positions) of one network.
+
+    Attributes
+    ----------
+    lattice : Lattice
+    active : (M,) bool, bonds that exist
+    gamma : applied simple shear; mu, kappa : stretching and bending stiffness
+    x : (N, 2) current node positions (unwrapped; the affine state is ``Box.affine(X)``)
+    """
+
+    lattice: Lattice
+    active: np.ndarray
+    gamma: float = 0.0
+    mu: float = 1.0
+    kappa: float = 0.0
+    x: np.ndarray = field(default=None)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        check_params(mu=self.mu, kappa=self.kappa, gamma=self.gamma)
+        self.active = np.asarray(self.active, dtype=bool)
+        if self.x is None:
+            self.x = self.box.affine(self.lattice.X)
+
+    # -- derived ------------------------------------------------------------------------
+    @property
+    def box(self) -> Box:
+        return self.lattice.box(self.gamma)
+
+    @property
+    def bonds(self) -> np.ndarray:
+        return self.lattice.bonds
+
+    @property
+    def n_bonds(self) -> int:
+        return int(self.active.sum())
+
+    @property
+    def node_mask(self) -> np.ndarray:
+        m = np.zeros(self.lattice.n_nodes, dtype=bool)
+        m[self.lattice.bonds[self.active].ravel()] = True
+        return m
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.node_mask.sum())
+
+    @property
+    def z(self) -> float:
+        return connectivity(self.lattice.bonds, self.active)
+
+    def triplet_mask(self) -> np.ndarray:
+        """(M,) mask over the lattice triplets ``(b, next_bond[b])`` whose two bonds exist."""
+        return self.active & self.active[self.lattice.next_bond]
+
+    def trip_bonds(self):
+        """Bond pairs (T, 2) of the lattice triplets, or None when kappa = 0."""
+        if self.kappa == 0:
+            return None
+        return self.lattice.triplets()[0]
+
+    def model(self, gamma: float | None = None) -> EnergyModel:
+        """The energy model of the current topology (at ``gamma``, default the network's)."""
+        lat = self.lattice
+        box = lat.box(self.gamma if gamma is None else gamma)
+        act = np.flatnonzero(self.active)
+        l0 = np.ones(lat.n_bonds)  # every lattice bond has rest length l0 = 1
+        if self.kappa > 0:
+            pairs, nodes = lat.triplets()
+            t = np.flatnonzero(self.triplet_mask())
+            pairs, nodes = pairs[t], nodes[t]
+            timg = np.stack([lat.images[pairs[:, 0]], lat.images[pairs[:, 1]]], axis=1)
+            lbar = 0.5 * (l0[pairs[:, 0]] + l0[pairs[:, 1]])
+            phi0 = np.zeros(len(t))  # fibers are straight at rest
+        else:
+            nodes = np.zeros((0, 3), int)
+            timg = np.zeros((0, 2, 2), int)
+            lbar = phi0 = np.zeros(0)
+        return EnergyModel(lat.n_nodes, lat.bonds[act], lat.images[act], l0[act], nodes,
+                           timg, phi0, lbar, box, self.mu, self.kappa)
+
+    def copy(self) -> "Network":
+        return Network(self.lattice, self.active.copy(), self.gamma, self.mu, self.kappa,
+                       self.x.copy(), dict(self.info))
+
+    def set_gamma(self, gamma: float, affine: bool = True) -> None:
+        """Change the applied shear; ``affine`` adds the affine increment to the positions."""
+        check_params(gamma=gamma)
+        if affine:
+            dg = gamma - self.gamma
+            self.x = self.x.copy()
+            self.x[:, 0] += dg * self.lattice.X[:, 1]
+        self.gamma = float(gamma)
+
+    def remove_bonds(self, bonds, *, prune_after=True) -> tuple[np.ndarray, PruneReport]:
+        """Remove the given bond indices; prune; return (indices pruned with them, report)."""
+        before = self.active.copy()
+        self.active[np.asarray(bonds, dtype=np.int64)] = False
+        report = PruneReport()
+        if prune_after:
+            self.active, report = prune(self.lattice.n_nodes, self.lattice.bonds,
+                                        self.lattice.images, self.active, self.trip_bonds())
+        removed = np.flatnonzero(before & ~self.active)
+        return np.setdiff1d(removed, bonds), report
+
+    def prune(self) -> PruneReport:
+        self.active, report = prune(self.lattice.n_nodes, self.lattice.bonds,
+                                    self.lattice.images, self.active, self.trip_bonds())
+        return report
+
+
+def cut_fibers(lattice: Lattice, rng: np.random.Generator) -> np.ndarray:
+    """Indices (n_fibers,) of one uniformly chosen bond on every fiber."""
+    key = rng.random(lattice.n_bonds)
+    order = np.lexsort((key, lattice.fiber))
+    first = np.ones(len(order), dtype=bool)
+    f = lattice.fiber[order]
+    first[1:] = f[1:] != f[:-1]
+    return order[first]
+
+
+def make_network(W: int, z: float, *, kappa: float = 0.0, mu: float = 1.0,
+                 gamma: float = 0.0, seed=None, rng: np.random.Generator | None = None,
+                 hinges: bool = True) -> Network:
+    """Build a diluted, pruned network at connectivity ``z`` (at or just below the target).
+
+    Parameters
+    ----------
+    W : even int >= 4, lattice width (W x W nodes)
+    z : target connectivity in (0, 6]
+    kappa : bending stiffness >= 0 (units mu*l0^2); mu : stretching stiffness > 0
+    gamma : applied simple shear (positions start affine)
+    seed / rng : seed for ``numpy.random.default_rng`` or a Generator
+
+    The achieved connectivity is ``net.z``; ``net.info`` records the target and counts.
+    """
+    check_params(W=W, z=z, mu=mu, kappa=kappa, gamma=gamma)
+    rng = np.random.default_rng(seed) if rng is None else rng
+    lat = triangular_lattice(W)
+    active = np.ones(lat.n_bonds, dtype=bool)
+    active[cut_fibers(lat, rng)] = False
+    trips = lat.triplets()[0] if kappa > 0 else None
+    N, B, I = lat.n_nodes, lat.bonds, lat.images
+
+    order = rng.permutation(np.flatnonzero(active))
+
+    def pruned_after(k):
+        a = active.copy()
+        a[order[:k]] = False
+        return prune(N, B, I, a, trips, hinges=hinges)[0]
+
+    def z_after(k):
+        return connectivity(B, pruned_after(k))
+
+    # z(k) is non-increasing in practice; bisect for the first k with z(k) <= target,
+    # starting from the bracket that the unpruned count gives
+    lo, hi = 0, len(order)
+    if z_after(0) <= z:
+        hi = 0
+    else:
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if z_after(mid) <= z:
+                hi = mid
+            else:
+                lo = mid
+    final = pruned_after(hi)
+    net = Network(lat, final, gamma=gamma, mu=mu, kappa=kappa)
+    net.info.update(z_target=float(z), n_removed_random=int(hi), n_fiber_cuts=lat.n_fibers)
+    return net
