@@ -1,0 +1,147 @@
+"""The ``quasistatic`` command line: one subcommand per job, a thin layer on the library.
+
+    quasistatic sever   [--W 32 --z 3.6 --gamma 0.2 --kappa 1e-5 --c 0 ...] -o run.h5
+    quasistatic relax   [--W ... | --load net.h5] [--json out.json] [--save relaxed.h5]
+    quasistatic export  --lammps PREFIX [--W ... | --load net.h5]
+    quasistatic plot    run.h5 [--out DIR]
+    quasistatic info    FILE.h5
+
+Every subcommand has ``--help``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+
+def _network_args(p: argparse.ArgumentParser, *, W=16, z=3.6, gamma=0.1, kappa=1e-5):
+    g = p.add_argument_group("network (ignored with --load)")
+    g.add_argument("--W", type=int, default=W, help=f"lattice width, even >= 4 (default {W})")
+    g.add_argument("--z", type=float, default=z, help=f"target connectivity in (0, 6] (default {z})")
+    g.add_argument("--gamma", type=float, default=gamma,
+                   help=f"applied simple shear strain (default {gamma})")
+    g.add_argument("--kappa", type=float, default=kappa,
+                   help=f"bending stiffness kappa/(mu l0^2) >= 0 (default {kappa})")
+    g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness > 0 (default 1)")
+    g.add_argument("--seed", type=int, default=0, help="random seed of the network (default 0)")
+    p.add_argument("--load", metavar="NET.h5", help="read the network from a file instead")
+
+
+def _get_network(args):
+    from .io import load_network
+    from .network import make_network
+
+    if args.load:
+        return load_network(args.load)
+    return make_network(args.W, args.z, kappa=args.kappa, mu=args.mu, gamma=args.gamma,
+                        seed=args.seed)
+
+
+def cmd_relax(args) -> int:
+    from .io import save_network
+    from .solvers import relax
+    from .stress import observables
+
+    net = _get_network(args)
+    m = net.model()
+    res = relax(m, net.x.ravel(), ftol=args.ftol, method=args.method,
+                preconditioner=args.preconditioner)
+    net.x = res.x.reshape(-1, 2)
+    obs = observables(m, res.x, net.lattice.X)
+    obs.update(success=bool(res.success), message=str(res.message), nit=int(res.nit),
+               method=str(res.method_used), wall_time=float(res.time.get("total", np.nan)),
+               W=net.lattice.W, kappa=net.kappa, mu=net.mu)
+    text = json.dumps(obs, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    if args.save:
+        save_network(args.save, net)
+    return 0 if res.success else 1
+
+
+def cmd_export(args) -> int:
+    from .io import export_lammps, save_network
+
+    net = _get_network(args)
+    if args.lammps:
+        data, inp = export_lammps(net, args.lammps)
+        print(f"wrote {data} and {inp}")
+    if args.h5:
+        save_network(args.h5, net)
+        print(f"wrote {args.h5}")
+    if not (args.lammps or args.h5):
+        print("nothing to export: give --lammps PREFIX and/or --h5 FILE", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_info(args) -> int:
+    import h5py
+
+    with h5py.File(args.file, "r") as f:
+        def show(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                print(f"  {name:32s} {obj.dtype} {obj.shape}")
+        print(f"{args.file}:")
+        for k, v in f.attrs.items():
+            print(f"  @{k} = {v}")
+        f.visititems(show)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = argparse.ArgumentParser(
+        prog="quasistatic",
+        description="Quasi-static mechanics of 2D fiber networks with force-dependent "
+                    "stochastic severing.  Run 'quasistatic sever' for a small demo run.")
+    p.add_argument("--version", action="version", version=f"quasistatic {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    r = sub.add_parser("relax", help="relax one sheared network and print its observables",
+                       description="Relax one network at fixed shear to its energy minimum and "
+                                   "print stress, energies, nonaffinity and z as JSON.")
+    _network_args(r)
+    r.add_argument("--ftol", type=float, default=1e-10, help="max |force| at convergence (default 1e-10)")
+    r.add_argument("--method", default="newton", help="newton | fire | fire2 | lbfgs (default newton)")
+    r.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
+    r.add_argument("--json", metavar="OUT.json", help="also write the observables to a file")
+    r.add_argument("--save", metavar="NET.h5", help="write the relaxed network to HDF5")
+    r.set_defaults(func=cmd_relax)
+
+    e = sub.add_parser("export", help="write a network for other codes (LAMMPS, HDF5)",
+                       description="Write the network as a LAMMPS data file + input script "
+                                   "and/or as quasistatic HDF5.")
+    _network_args(e)
+    e.add_argument("--lammps", metavar="PREFIX", help="write PREFIX.data and PREFIX.in")
+    e.add_argument("--h5", metavar="NET.h5", help="write the network as HDF5")
+    e.set_defaults(func=cmd_export)
+
+    i = sub.add_parser("info", help="list the attributes and datasets of an HDF5 file")
+    i.add_argument("file")
+    i.set_defaults(func=cmd_info)
+
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    if not getattr(args, "func", None):
+        p.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, PermissionError) as exc:
+        print(f"quasistatic {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
