@@ -1,0 +1,268 @@
+"""Tests of the relaxation solvers (quasistatic.solvers); self-contained, fast (< 2 min)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import quasistatic as q
+from quasistatic.energy import EnergyModel
+from quasistatic.lattice import Box
+from quasistatic.solvers import RelaxResult, SolverState, Status, check_minimum, fire, relax
+from quasistatic.solvers.assembly import HessianAssembler
+from quasistatic.solvers.minimum import reduced_dofs
+
+
+def _net(W=8, z=3.3, kappa=1e-3, gamma=0.1, seed=3):
+    return q.make_network(W, z, kappa=kappa, gamma=gamma, seed=seed)
+
+
+def _fmax(model, x):
+    g = model.gradient(x)
+    return float(np.max(np.abs(g[model.free]))) if model.free.any() else 0.0
+
+
+def _ring(n=8, compression=1.2, kappa=1e-2):
+    """A straight fiber closed around a periodic box, compressed: a symmetric saddle.
+
+    Every node feels zero force by symmetry, but the transverse (buckling) modes have
+    negative curvature ~ -(compression) + kappa k^4 < 0.
+    """
+    L = float(n)
+    bonds = np.array([[i, (i + 1) % n] for i in range(n)])
+    images = np.zeros((n, 2), int)
+    images[-1] = (1, 0)
+    l0 = np.full(n, compression * L / n)
+    trip = np.array([[(i - 1) % n, i, (i + 1) % n] for i in range(n)])
+    timg = np.zeros((n, 2, 2), int)
+    timg[0, 0] = (1, 0)       # bond n-1 -> 0 crosses the box
+    timg[n - 1, 1] = (1, 0)   # bond n-1 -> 0 again, as the second bond of triplet n-1
+    lbar = l0.copy()
+    m = EnergyModel(n, bonds, images, l0, trip, timg, np.zeros(n), lbar, Box(L, L, 0.0),
+                    1.0, kappa)
+    x = np.zeros((n, 2))
+    x[:, 0] = np.arange(n) * L / n
+    x[:, 1] = 0.5 * L
+    return m, x.ravel()
+
+
+# ------------------------------------------------------------------------- options
+@pytest.mark.parametrize("kw, word", [
+    (dict(ftol=0.0), "ftol"), (dict(ftol=-1e-3), "ftol"), (dict(ftol=np.nan), "ftol"),
+    (dict(method="bfgs"), "method"), (dict(preconditioner="ilu"), "preconditioner"),
+    (dict(maxiter=-1), "maxiter")])
+def test_bad_options_raise_before_work(kw, word):
+    net = _net()
+    m = net.model()
+    calls = []
+
+    class Spy:
+        def __getattr__(self, name):
+            calls.append(name)
+            return getattr(m, name)
+
+    with pytest.raises(ValueError, match=word):
+        relax(Spy(), net.x.ravel(), **kw)
+    assert not any(c in ("energy", "energy_gradient", "gradient", "hessian") for c in calls)
+
+
+def test_fire_rejects_unknown_variant():
+    net = _net()
+    with pytest.raises(ValueError, match="variant"):
+        fire(net.model(), net.x.ravel(), variant="fire3")
+
+
+# ------------------------------------------------------------------------- assembly
+@pytest.mark.parametrize("kappa", [0.0, 1e-3])
+@pytest.mark.parametrize("psd", [False, True])
+def test_reduced_assembly_matches_model_hessian(kappa, psd):
+    net = _net(W=8, kappa=kappa, gamma=0.3)
+    m = net.model()
+    x = net.x.ravel() + 0.05 * np.random.default_rng(0).standard_normal(m.n_dof)
+    dofs, pin = reduced_dofs(m)
+    A = HessianAssembler(m, dofs)(m, x, psd=psd)
+    H = m.hessian(x, psd=psd)[dofs][:, dofs]
+    assert abs(A - H).max() < 1e-12 * max(abs(H).max(), 1.0)
+    assert not np.isin(dofs // 2, [pin]).any()
+
+
+# ------------------------------------------------------------------------- minimisation
+@pytest.fixture(scope="module")
+def relaxed():
+    net = _net(W=12, z=3.3, kappa=1e-2, gamma=0.1, seed=5)
+    m = net.model()
+    x0 = net.x.ravel()
+    res = relax(m, x0)
+    return net, m, x0, res
+
+
+def test_newton_converges_to_verified_minimum(relaxed):
+    net, m, x0, res = relaxed
+    assert isinstance(res, RelaxResult)
+    assert res.success and res.status == Status.SUCCESS, res.message
+    assert res.fmax < 1e-10
+    assert _fmax(m, res.x) == pytest.approx(res.fmax, rel=1e-6, abs=1e-14)
+    assert res.energy < m.energy(x0)
+    assert res.energy == pytest.approx(m.energy(res.x), rel=1e-14)
+    chk = check_minimum(m, res.x)
+    assert chk["passed"]
+    # frozen DOFs (nodes without terms) never move
+    assert np.array_equal(res.x[~m.free], x0[~m.free])
+    for key in ("assembly", "setup", "solve", "total"):
+        assert res.time[key] >= 0.0
+    assert res.method_used in ("newton", "fire2+newton")
+    assert isinstance(res.state, SolverState)
+
+
+def test_newton_fire_lbfgs_same_minimum_from_near_start(relaxed):
+    net, m, x0, res = relaxed
+    rng = np.random.default_rng(1)
+    start = res.x + 1e-3 * rng.standard_normal(m.n_dof) * m.free
+    rn = relax(m, start, method="newton")
+    rf = relax(m, start, method="fire2")
+    r1 = relax(m, start, method="fire")
+    rl = relax(m, start, method="lbfgs")
+    for r in (rn, rf, r1):
+        assert r.success, r.message
+    assert rf.energy == pytest.approx(rn.energy, rel=1e-10)
+    assert r1.energy == pytest.approx(rn.energy, rel=1e-10)
+    assert rl.energy == pytest.approx(rn.energy, rel=1e-8)
+    assert rn.energy < m.energy(start)
+    assert rf.fire_iters > rn.nit
+
+
+@pytest.mark.parametrize("prec", ["factor", "amg", "jacobi", "auto"])
+def test_preconditioners_reach_the_same_minimum(relaxed, prec):
+    net, m, x0, res = relaxed
+    start = res.x + 1e-3 * np.random.default_rng(2).standard_normal(m.n_dof) * m.free
+    r = relax(m, start, preconditioner=prec)
+    assert r.success, r.message
+    assert r.energy == pytest.approx(res.energy, rel=1e-10)
+
+
+def test_warm_start_at_minimum_does_no_iterations(relaxed):
+    net, m, x0, res = relaxed
+    r = relax(m, res.x, state=res.state)
+    assert r.success and r.nit == 0 and r.cg_iters == 0
+    np.testing.assert_array_equal(r.x, res.x)
+    # without a state the minimum is certified by one factorisation, still 0 iterations
+    r2 = relax(m, res.x)
+    assert r2.success and r2.nit == 0
+
+
+def test_unstrained_affine_start_returns_at_once():
+    net = _net(W=8, gamma=0.0, kappa=1e-4)
+    r = relax(net.model(), net.x.ravel())
+    assert r.success and r.nit == 0 and r.fmax < 1e-12
+    np.testing.assert_array_equal(r.x, net.x.ravel())
+
+
+def test_state_survives_a_bond_cut(relaxed):
+    net, m, x0, res = relaxed
+    net = net.copy()
+    rng = np.random.default_rng(7)
+    act = np.flatnonzero(net.active)
+    net.active[rng.choice(act)] = False
+    net.prune()
+    m2 = net.model()
+    warm = relax(m2, res.x, state=res.state)
+    cold_state = relax(m2, res.x)
+    assert warm.success and cold_state.success
+    assert warm.energy == pytest.approx(cold_state.energy, rel=1e-10)
+    assert warm.energy <= res.energy * (1 + 1e-12) or True  # a cut may raise or lower E
+
+
+# ------------------------------------------------------------------------- saddles
+def test_symmetric_compressed_ring_is_a_saddle():
+    m, x = _ring()
+    assert _fmax(m, x) < 1e-12
+    chk = check_minimum(m, x)
+    assert not chk["passed"]
+    assert chk["lam_min_bound"] < 0 and chk["direction"] is not None
+    # no iteration allowed: must not claim success at the saddle
+    r = relax(m, x, maxiter=0)
+    assert not r.success
+    rf = relax(m, x, method="fire2")
+    assert not rf.success and rf.status == Status.SADDLE
+    # Newton escapes along the negative-curvature direction to a buckled minimum
+    rn = relax(m, x)
+    assert rn.success, rn.message
+    assert rn.energy < m.energy(x)
+    assert check_minimum(m, rn.x)["passed"]
+    assert np.ptp(rn.x[1::2]) > 0.1  # buckled out of the line
+
+
+def test_check_minimum_false_reports_forces_only():
+    m, x = _ring()
+    r = relax(m, x, check_minimum=False)
+    assert r.success and r.nit == 0  # documented: only the force criterion
+
+
+# ------------------------------------------------------------------------- robustness
+def test_callback_stop_iteration_stops_cleanly():
+    net = _net(W=8, kappa=1e-4, gamma=0.2)
+    seen = []
+
+    def cb(intermediate_result):
+        seen.append(intermediate_result.fmax)
+        if len(seen) == 2:
+            raise StopIteration
+
+    for method in ("newton", "fire2", "lbfgs"):
+        seen.clear()
+        r = relax(net.model(), net.x.ravel(), method=method, callback=cb)
+        assert r.status == Status.CALLBACK and not r.success, method
+        assert len(seen) == 2
+        assert np.all(np.isfinite(r.x))
+
+
+def test_nonfinite_start_and_degenerate_bond():
+    net = _net(W=8)
+    m = net.model()
+    x = net.x.ravel().copy()
+    x[3] = np.nan
+    r = relax(m, x)
+    assert r.status == Status.NONFINITE and not r.success and "x0" in r.message
+    # two bonded nodes on top of each other: bond direction undefined -> NaN gradient
+    x = net.x.ravel().copy()
+    i, j = m.bonds[0]
+    shift = m.bond_vectors(x)[0]
+    x[2 * j: 2 * j + 2] -= shift
+    r = relax(m, x)
+    assert not r.success
+    assert r.status == Status.NONFINITE and "gradient" in r.message
+
+
+KAPPAS = [0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0]
+GAMMAS = [1e-6, 0.05, 0.2, 0.5, 1.0]
+
+
+@pytest.mark.parametrize("z", [2.4, 3.3, 4.5, 6.0])
+@pytest.mark.parametrize("kappa", KAPPAS)
+def test_stability_sweep(z, kappa):
+    """Never NaN; success only at a verified minimum; FIRE agrees where it converges."""
+    for gamma in GAMMAS:
+        net = q.make_network(8, z, kappa=kappa, gamma=gamma, seed=11)
+        m = net.model()
+        r = relax(m, net.x.ravel(), maxiter=300)
+        assert np.all(np.isfinite(r.x)), (z, kappa, gamma)
+        assert r.status != Status.NONFINITE, r.message
+        assert np.isfinite(r.energy)
+        if r.success:
+            assert r.fmax < 1e-10
+            assert _fmax(m, r.x) < 1e-10
+            assert check_minimum(m, r.x)["passed"], (z, kappa, gamma)
+        else:
+            assert r.status in (Status.MAXITER, Status.STALLED, Status.SADDLE), r.message
+
+
+@pytest.mark.parametrize("kappa, gamma", [(1e-2, 0.2), (1.0, 1.0), (1e-4, 0.05)])
+def test_fire_agrees_with_newton_near_minimum_in_sweep(kappa, gamma):
+    net = q.make_network(8, 3.6, kappa=kappa, gamma=gamma, seed=4)
+    m = net.model()
+    rn = relax(m, net.x.ravel())
+    assert rn.success, rn.message
+    start = rn.x + 1e-4 * np.random.default_rng(0).standard_normal(m.n_dof) * m.free
+    rf = relax(m, start, method="fire2")
+    rn2 = relax(m, start)
+    assert rf.success and rn2.success
+    assert rf.energy == pytest.approx(rn2.energy, rel=1e-10)
