@@ -80,6 +80,48 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_sever(args) -> int:
+    from .plots import plot_run_file
+    from .severing import SeverParams, sever
+
+    p = SeverParams(W=args.W, z0=args.z0, gamma=args.gamma, kappa=args.kappa, mu=args.mu,
+                    c=args.c, alpha0=args.alpha0, seed=args.seed, z_min=args.z_min,
+                    t_max=args.t_max, max_events=args.max_events, sigma_min=args.sigma_min,
+                    record_every=args.record_every,
+                    record_dz=(args.record_dz if args.record_dz is not None
+                               else (args.z0 - args.z_min) / 100 if args.c == 0 else 0.0),
+                    ftol=args.ftol, method=args.method, preconditioner=args.preconditioner,
+                    on_fail=args.on_fail, snapshot_every=args.snapshot_every,
+                    checkpoint_every=args.checkpoint_every).validate()
+    import os
+
+    if os.path.exists(args.out) and not (args.resume or args.overwrite):
+        raise ValueError(f"out: {args.out!r} exists; use --resume to continue it or "
+                         f"--overwrite to start afresh")
+    res = sever(p, out=args.out, resume=args.resume, progress=None if not args.quiet else False)
+    rel = res.relaxed()
+    last = rel[-1]
+    print(f"{len(res.records) - 1} events, stop: {res.stop_reason}")
+    print(f"final: t={last['t']:.4g}  z={last['z']:.4f}  sigma_xy={last['sigma_xy']:.4g}  "
+          f"H_bend/H_total={last['bend_fraction']:.3g}")
+    tm = res.timings
+    print("time [s]: " + "  ".join(f"{k}={v:.2f}" for k, v in tm.items()))
+    print(f"wrote {args.out}")
+    if not args.no_plot:
+        for f in plot_run_file(args.out, args.figs):
+            print(f"wrote {f}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plots import plot_run_file
+
+    for path in args.files:
+        for f in plot_run_file(path, args.out, z_c=args.z_c):
+            print(f"wrote {f}")
+    return 0
+
+
 def cmd_info(args) -> int:
     import h5py
 
@@ -122,6 +164,63 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--lammps", metavar="PREFIX", help="write PREFIX.data and PREFIX.in")
     e.add_argument("--h5", metavar="NET.h5", help="write the network as HDF5")
     e.set_defaults(func=cmd_export)
+
+    s = sub.add_parser(
+        "sever", help="the main job: stochastic severing at fixed shear (HDF5 + figures)",
+        description="Hold a diluted fiber network at fixed shear and sever bonds one at a "
+                    "time at rates alpha0*exp(c*tension) (alpha0 under compression), relaxing "
+                    "after every event.  Writes an HDF5 record and the paper's figures.  The "
+                    "defaults run a small demo (W=32) in about a minute.")
+    g = s.add_argument_group("network")
+    g.add_argument("--W", type=int, default=32, help="lattice width, even >= 4 (default 32)")
+    g.add_argument("--z0", type=float, default=3.6,
+                   help="starting connectivity; must lie above the z_c(gamma) of interest "
+                        "(default 3.6)")
+    g.add_argument("--gamma", type=float, default=0.2, help="applied shear strain (default 0.2)")
+    g.add_argument("--kappa", type=float, default=1e-5,
+                   help="bending stiffness kappa/(mu l0^2) (default 1e-5)")
+    g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness (default 1)")
+    g.add_argument("--seed", type=int, default=0, help="seed of network and events (default 0)")
+    k = s.add_argument_group("kinetics")
+    k.add_argument("--c", type=float, default=0.0,
+                   help="tension feedback: <0 suppresses, >0 enhances severing (default 0)")
+    k.add_argument("--alpha0", type=float, default=1.0, help="bare severing rate (default 1)")
+    st = s.add_argument_group("stop when any holds")
+    st.add_argument("--z-min", type=float, default=2.4, help="z <= z_min (default 2.4)")
+    st.add_argument("--t-max", type=float, default=float("inf"), help="t >= t_max")
+    st.add_argument("--max-events", type=int, default=10**9, help="number of events")
+    st.add_argument("--sigma-min", type=float, default=float("-inf"), help="sigma_xy < sigma_min")
+    rec = s.add_argument_group("records and output")
+    rec.add_argument("-o", "--out", default="severing.h5", help="HDF5 record (default severing.h5)")
+    rec.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
+    rec.add_argument("--no-plot", action="store_true", help="do not write figures")
+    rec.add_argument("--record-every", type=int, default=0,
+                     help="with c=0: relax and record every k events")
+    rec.add_argument("--record-dz", type=float, default=None,
+                     help="with c=0: relax and record when z dropped by dz "
+                          "(default (z0-z_min)/100, i.e. 100 records)")
+    rec.add_argument("--snapshot-every", type=int, default=0, help="positions every k events")
+    rec.add_argument("--checkpoint-every", type=int, default=25,
+                     help="checkpoint every k events (default 25)")
+    rec.add_argument("--resume", action="store_true", help="continue the run in --out")
+    rec.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    rec.add_argument("--quiet", action="store_true", help="no progress bar")
+    sv = s.add_argument_group("solver")
+    sv.add_argument("--ftol", type=float, default=1e-10, help="max |force| (default 1e-10)")
+    sv.add_argument("--method", default="newton", help="newton | fire | fire2 (default newton)")
+    sv.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
+    sv.add_argument("--on-fail", default="raise", choices=["raise", "flag"],
+                    help="a relaxation that does not converge stops the run (raise) or is "
+                         "recorded with converged=0 (flag)")
+    s.set_defaults(func=cmd_sever)
+
+    pl = sub.add_parser("plot", help="the paper's panels of severing runs as PNG",
+                        description="Plot sigma and z against t, and sigma, H_bend/H_total "
+                                    "and the nonaffinity against z (z decreasing to the right).")
+    pl.add_argument("files", nargs="+", help="severing HDF5 files")
+    pl.add_argument("--out", default=None, help="figure directory (default <file>_figs)")
+    pl.add_argument("--z-c", type=float, default=None, help="draw z_c as a vertical line")
+    pl.set_defaults(func=cmd_plot)
 
     i = sub.add_parser("info", help="list the attributes and datasets of an HDF5 file")
     i.add_argument("file")

@@ -167,3 +167,216 @@ print "sigma_xy = $(-pxy)"
     with open(inp, "w") as f:
         f.write(script)
     return data, inp
+
+
+# ---------------------------------------------------------------------------------------
+# severing-run record
+# ---------------------------------------------------------------------------------------
+RUN_FORMAT = "quasistatic.sever"
+#: parameters a resumed run must share with the stored one (stop conditions may change)
+RESUME_KEYS = ("W", "z0", "gamma", "kappa", "mu", "c", "alpha0", "seed", "ftol", "method",
+               "preconditioner", "record_every", "record_dz", "checkpoint_every",
+               "snapshot_every")
+
+
+def _check_writable(path) -> None:
+    d = os.path.dirname(os.path.abspath(path)) or "."
+    if not os.path.isdir(d):
+        raise ValueError(f"out: directory {d!r} does not exist")
+    if not os.access(d, os.W_OK):
+        raise ValueError(f"out: directory {d!r} is not writable")
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        raise ValueError(f"out: file {path!r} is not writable")
+
+
+class RunFile:
+    """The HDF5 record of a severing run, always complete on disk.
+
+    Layout (docs/io.md): root attrs = every parameter, ``package_version``, ``status``,
+    ``stop_reason``; ``network0/`` the initial network (:func:`write_network`);
+    ``events`` an extendable chunked table (one row per event, dtype
+    :data:`quasistatic.severing.RECORD_DTYPE`); ``pruned_bonds`` + ``pruned_offsets`` the
+    bonds pruned with each event (ragged, CSR style); ``snapshots/positions`` (S, N, 2),
+    ``snapshots/active`` (S, M), ``snapshots/event`` (S,); ``checkpoint/`` positions, active
+    mask, RNG state (JSON), t, event, number of rows.
+
+    Every flush copies the file, appends to the copy and renames it over the original
+    (``os.replace`` is atomic), so a run killed at any moment, SIGKILL included, leaves the
+    file of its last checkpoint: readable, and resumable to exactly the same events.
+    """
+
+    def __init__(self, path, params, *, resume=False, overwrite=True):
+        self.path = os.fspath(path)
+        self.params = params
+        self.checkpoint = None
+        self.rows, self.pruned = [], []
+        self.n_written = 0
+        _check_writable(self.path)
+        if resume:
+            self._load_for_resume()
+        elif os.path.exists(self.path) and not overwrite:
+            raise ValueError(f"out: {self.path!r} exists; resume it or choose another name")
+
+    # -- resume -----------------------------------------------------------------------
+    def _load_for_resume(self):
+        import json
+
+        from .severing import RECORD_DTYPE
+
+        if not os.path.exists(self.path):
+            raise ValueError(f"resume: {self.path!r} does not exist")
+        with h5py.File(self.path, "r") as f:
+            if f.attrs.get("format") != RUN_FORMAT:
+                raise ValueError(f"resume: {self.path!r} is not a quasistatic severing run")
+            mine = self.params.to_dict()
+            for k in RESUME_KEYS:
+                stored = f.attrs[k]
+                stored = stored.decode() if isinstance(stored, bytes) else stored
+                if stored != mine[k] and not (isinstance(stored, float) and np.isnan(stored)):
+                    raise ValueError(f"resume: parameter {k} differs from the stored run "
+                                     f"({mine[k]!r} given, {stored!r} stored)")
+            if "checkpoint" not in f:
+                raise ValueError(f"resume: {self.path!r} has no checkpoint")
+            ck = f["checkpoint"]
+            n = int(ck.attrs["n_rows"])
+            ev = f["events"][:n]
+            offs = f["pruned_offsets"][: n + 1]
+            flat = f["pruned_bonds"][: offs[-1]]
+            net = read_network(f["network0"])
+            net.active = ck["active"][()].astype(bool)
+            net.x = ck["positions"][()]
+            rng = np.random.default_rng()
+            rng.bit_generator.state = json.loads(ck.attrs["rng_state"])
+            self.checkpoint = dict(network=net, rng=rng, t=float(ck.attrs["t"]),
+                                   event=int(ck.attrs["event"]))
+        self.rows = [{k: (v.decode() if isinstance(v, bytes) else v.item())
+                      for k, v in zip(RECORD_DTYPE.names, r)} for r in ev]
+        self.pruned = [flat[offs[i]:offs[i + 1]] for i in range(n)]
+        self.n_written = n
+        self._snap_trim = True
+
+    # -- writing ----------------------------------------------------------------------
+    def write_initial(self, net):
+        tmp = self.path + ".tmp"
+        with h5py.File(tmp, "w") as f:
+            attrs = {k: ("" if v is None else v) for k, v in self.params.to_dict().items()}
+            f.attrs.update(attrs)
+            f.attrs.update(format=RUN_FORMAT, format_version=1, package_version=__version__,
+                           status="running", stop_reason="")
+            write_network(f.create_group("network0"), net)
+            from .severing import RECORD_DTYPE
+
+            f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
+                             dtype=RECORD_DTYPE)
+            f.create_dataset("pruned_offsets", data=np.zeros(1, np.int64), maxshape=(None,),
+                             chunks=(1024,))
+            f.create_dataset("pruned_bonds", shape=(0,), maxshape=(None,), chunks=(1024,),
+                             dtype=np.int64)
+            g = f.create_group("snapshots")
+            N, M = net.lattice.n_nodes, net.lattice.n_bonds
+            g.create_dataset("event", shape=(0,), maxshape=(None,), chunks=(64,), dtype=np.int64)
+            g.create_dataset("positions", shape=(0, N, 2), maxshape=(None, N, 2),
+                             chunks=(1, N, 2), dtype=np.float64, compression="gzip")
+            g.create_dataset("active", shape=(0, M), maxshape=(None, M), chunks=(1, M),
+                             dtype=bool, compression="gzip")
+        os.replace(tmp, self.path)
+
+    def _commit(self, edit):
+        """Copy, edit the copy, rename over the original: the file is never half-written."""
+        import shutil
+
+        tmp = self.path + ".tmp"
+        shutil.copyfile(self.path, tmp)
+        with h5py.File(tmp, "a") as f:
+            edit(f)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+
+    def _append_rows(self, f, rows, pruned):
+        from .severing import records_to_array
+
+        ev = f["events"]
+        n0 = ev.shape[0]
+        if n0 > self.n_written:  # resumed: drop rows written after the checkpoint
+            n0 = self.n_written
+            ev.resize((n0,))
+            offs = f["pruned_offsets"]
+            offs.resize((n0 + 1,))
+            f["pruned_bonds"].resize((int(offs[-1]),))
+        new = rows[n0:]
+        if new:
+            ev.resize((n0 + len(new),))
+            ev[n0:] = records_to_array(new)
+            offs = f["pruned_offsets"]
+            pb = f["pruned_bonds"]
+            start = int(offs[-1])
+            lens = np.array([len(x) for x in pruned[n0:]], dtype=np.int64)
+            offs.resize((n0 + 1 + len(new),))
+            offs[n0 + 1:] = start + np.cumsum(lens)
+            if lens.sum():
+                pb.resize((start + int(lens.sum()),))
+                pb[start:] = np.concatenate([np.asarray(x, np.int64) for x in pruned[n0:]])
+        self.n_written = len(rows)
+
+    def flush(self, rows, pruned, runner):
+        """Append the new rows and pending snapshots, write the checkpoint, atomically."""
+        import json
+
+        def edit(f):
+            self._append_rows(f, rows, pruned)
+            s = f["snapshots"]
+            if getattr(self, "_snap_trim", False):  # resumed: drop later snapshots
+                keep = int(np.sum(s["event"][()] <= runner.event))
+                for k in ("event", "positions", "active"):
+                    s[k].resize(keep, axis=0)
+                self._snap_trim = False
+            for ev, x, act in runner.snapshots:
+                k = s["event"].shape[0]
+                for name in ("event", "positions", "active"):
+                    s[name].resize(k + 1, axis=0)
+                s["event"][k] = ev
+                s["positions"][k] = x
+                s["active"][k] = act
+            if "checkpoint" in f:
+                del f["checkpoint"]
+            ck = f.create_group("checkpoint")
+            ck["positions"] = runner.net.x
+            ck["active"] = runner.net.active
+            ck.attrs.update(t=runner.t, event=runner.event, n_rows=len(rows),
+                            rng_state=json.dumps(runner.rng.bit_generator.state))
+
+        self._commit(edit)
+        runner.snapshots.clear()
+
+    def fail(self, rows, pruned, message):
+        """Record the rows computed so far and the failure; the checkpoint stays as it was."""
+        def edit(f):
+            keep = self.n_written
+            self._append_rows(f, rows, pruned)
+            self.n_written = keep  # rows past the checkpoint are redone on resume
+            f.attrs["status"] = f"failed: {message}"
+
+        self._commit(edit)
+
+    def finish(self, stop_reason):
+        def edit(f):
+            f.attrs["status"] = "finished"
+            f.attrs["stop_reason"] = stop_reason or ""
+
+        self._commit(edit)
+
+
+def read_run(path) -> dict:
+    """Read a severing run: ``{'params', 'events', 'pruned', 'status', 'stop_reason'}``."""
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != RUN_FORMAT:
+            raise ValueError(f"{path!r} is not a quasistatic severing run")
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        n = int(f["checkpoint"].attrs["n_rows"]) if "checkpoint" in f else f["events"].shape[0]
+        ev = f["events"][()]
+        offs = f["pruned_offsets"][()]
+        flat = f["pruned_bonds"][()]
+    pruned = [flat[offs[i]:offs[i + 1]] for i in range(len(ev))]
+    return dict(params=attrs, events=ev, pruned=pruned, n_checkpointed=n,
+                status=attrs.get("status"), stop_reason=attrs.get("stop_reason"))

@@ -1,0 +1,269 @@
+"""Gillespie kinetics, the severing driver, its HDF5 record, resume and the CLI."""
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+from scipy import stats
+
+import quasistatic as qs
+from quasistatic.io import read_run
+from quasistatic.severing import SeverParams, gillespie_step, log_rates, sever
+
+SMALL = dict(W=10, z0=3.9, gamma=0.2, kappa=1e-3, z_min=2.8, seed=3)
+
+
+# --------------------------------------------------------------------------------------
+# kinetics, with frozen tensions
+# --------------------------------------------------------------------------------------
+def _draws(logr, n, seed=0):
+    rng = np.random.default_rng(seed)
+    ks = np.empty(n, int)
+    dts = np.empty(n)
+    for i in range(n):
+        ks[i], dts[i], lt = gillespie_step(logr, rng)
+    return ks, dts, lt
+
+
+def test_selection_follows_propensities():
+    tau = np.array([-0.3, -0.01, 0.0, 0.005, 0.01, 0.02, 0.03, 0.05])
+    c = 40.0
+    logr = log_rates(tau, c, alpha0=2.0)
+    p = np.exp(logr) / np.exp(logr).sum()
+    n = 20000
+    ks, dts, lt = _draws(logr, n)
+    counts = np.bincount(ks, minlength=len(tau))
+    chi2, pval = stats.chisquare(counts, n * p)
+    assert pval > 1e-3
+    # and the test can fail: the same counts are incompatible with uniform selection
+    assert stats.chisquare(counts, np.full(len(tau), n / len(tau)))[1] < 1e-10
+    assert lt == pytest.approx(math.log(np.exp(logr).sum()), rel=1e-12)
+
+
+def test_compression_keeps_bare_rate():
+    tau = np.array([-1.0, -0.5, 0.0])
+    assert np.allclose(log_rates(tau, 1000.0, 3.0), math.log(3.0))
+    assert np.allclose(log_rates(tau, -1000.0, 3.0), math.log(3.0))
+
+
+def test_c0_selects_uniformly():
+    logr = log_rates(np.linspace(-0.1, 0.1, 12), 0.0)
+    n = 12000
+    ks, _, _ = _draws(logr, n, seed=1)
+    assert stats.chisquare(np.bincount(ks, minlength=12))[1] > 1e-3
+
+
+def test_waiting_times_exponential_with_mean_one_over_total():
+    tau = np.array([0.0, 0.01, 0.02, -0.1])
+    logr = log_rates(tau, 30.0, alpha0=0.5)
+    total = np.exp(logr).sum()
+    ks, dts, _ = _draws(logr, 5000, seed=2)
+    assert stats.kstest(dts, "expon", args=(0, 1 / total)).pvalue > 1e-3
+    assert dts.mean() == pytest.approx(1 / total, rel=0.05)
+    # a wrong rate is detected
+    assert stats.kstest(dts, "expon", args=(0, 1.5 / total)).pvalue < 1e-6
+
+
+@pytest.mark.parametrize("c", [1000.0, -1000.0, 1e5])
+def test_extreme_feedback_no_overflow(c):
+    tau = np.array([0.0, 0.5, 1.0, 2.0, -0.2])
+    with np.errstate(all="raise"):
+        k, dt, lt = gillespie_step(log_rates(tau, c), np.random.default_rng(0))
+    assert np.isfinite(lt) and np.isfinite(dt) and dt >= 0
+    if c > 0:
+        assert k == 3  # the most tensed bond dominates completely
+
+
+# --------------------------------------------------------------------------------------
+# the driver
+# --------------------------------------------------------------------------------------
+def test_run_basic_properties():
+    res = sever(**SMALL, c=20.0)
+    ev = res.records
+    assert ev["severed"][0] == -1 and np.all(ev["severed"][1:] >= 0)
+    assert np.all(np.diff(ev["n_bonds"]) < 0)
+    # z = 2 bonds/nodes falls with every cut; it can rise only when pruning removes a part
+    # less connected than the rest (a dangling chain has z = 2)
+    rises = np.diff(ev["z"]) > 0
+    assert np.all(ev["n_pruned"][1:][rises] > 0)
+    assert rises.sum() < 0.2 * len(rises)
+    assert np.all(np.diff(ev["t"]) >= 0)
+    assert np.all(ev["relaxed"] == 1) and np.all(ev["converged"] == 1)
+    assert np.all(ev["fmax"] < 1e-10)
+    # a severed bond never comes back, and it is not among those pruned with it
+    sev = ev["severed"][1:]
+    assert len(set(sev)) == len(sev)
+    for b, pr in zip(sev, res.pruned[1:]):
+        assert b not in set(pr)
+    assert res.stop_reason.startswith(("z <= z_min", "nothing left"))
+    assert ev["z"][-1] <= SMALL["z_min"] < ev["z"][-2]
+    mech = ["sigma_xy", "H_stretch", "H_bend", "nonaffinity", "t"]
+    assert all(np.all(np.isfinite(ev[k][ev["n_bonds"] > 0])) for k in mech)
+
+
+@pytest.mark.parametrize("c", [-1000.0, 1000.0])
+def test_extreme_feedback_runs(c):
+    res = sever(**dict(SMALL, z_min=3.3), c=c)
+    ev = res.records
+    for k in ("t", "sigma_xy", "H_total", "log_alpha_total"):
+        assert np.all(np.isfinite(ev[k][1:])), k
+
+
+def test_tension_enhanced_severs_tensed_bonds_and_suppressed_spares_them():
+    """The tension of the severed bond (before the cut) is higher for c > 0 than c < 0."""
+    enh = sever(**dict(SMALL, z_min=3.3, seed=5), c=200.0).records
+    sup = sever(**dict(SMALL, z_min=3.3, seed=5), c=-200.0).records
+    assert np.nanmean(enh["tau_severed"][1:]) > 0 > np.nanmean(sup["tau_severed"][1:]) - 1e-3
+    assert np.nanmean(enh["tau_severed"][1:]) > np.nanmean(sup["tau_severed"][1:]) + 1e-3
+
+
+def test_c0_sparse_records_equal_every_event_records():
+    base = dict(SMALL, c=0.0, kappa=1e-2)
+    every = sever(**base)
+    sparse = sever(**base, record_every=4)
+    a, b = every.records, sparse.records
+    assert np.array_equal(a["severed"], b["severed"])
+    assert np.array_equal(a["t"], b["t"]) and np.array_equal(a["z"], b["z"])
+    rel = b["relaxed"] == 1
+    assert rel.sum() < 0.5 * len(b)  # most events were not relaxed
+    assert np.all(np.isnan(b["sigma_xy"][~rel]))
+    for k in ("sigma_xy", "sigma_xx", "H_stretch", "H_bend"):
+        scale = np.abs(a[k][rel]).max()  # tiny values near collapse: compare to the scale
+        assert np.allclose(b[k][rel], a[k][rel], rtol=1e-6, atol=1e-8 * scale), k
+    # positions (hence Gamma) are fixed only up to zero-energy motions, which appear in the
+    # sparse networks near collapse; compare Gamma where the network is still well connected
+    well = rel & (b["z"] > 3.0)
+    assert np.allclose(b["nonaffinity"][well], a["nonaffinity"][well], rtol=1e-6)
+
+
+def test_gamma0_needs_no_solve():
+    res = sever(**dict(SMALL, gamma=0.0, z_min=3.5), c=-50.0)
+    ev = res.records
+    assert np.all(ev["nit"] == 0) and np.all(ev["H_total"] < 1e-25)  # rounding only
+
+
+def test_callback_stop_gives_clean_final_record():
+    seen = []
+
+    def cb(row):
+        seen.append(row["event"])
+        if len(seen) == 3:
+            raise StopIteration
+
+    res = sever(**SMALL, callback=cb)
+    assert res.stop_reason == "stopped by callback" and len(res.records) == 4
+
+
+# --------------------------------------------------------------------------------------
+# HDF5 record, resume, bad input
+# --------------------------------------------------------------------------------------
+def test_hdf5_round_trip(tmp_path):
+    p = tmp_path / "run.h5"
+    res = sever(**SMALL, c=10.0, out=p, snapshot_every=5, checkpoint_every=7)
+    run = read_run(p)
+    assert run["status"] == "finished" and run["stop_reason"] == res.stop_reason
+    for k, v in res.params.to_dict().items():
+        stored = run["params"][k]
+        assert stored == v or (isinstance(v, float) and math.isinf(v) and math.isinf(stored)), k
+    for k in res.records.dtype.names:
+        a, b = run["events"][k], res.records[k]
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), k
+    assert all(np.array_equal(a, b) for a, b in zip(run["pruned"], res.pruned))
+    assert run["params"]["package_version"] == qs.__version__
+    with h5py.File(p) as f:
+        s = f["snapshots"]
+        assert list(s["event"][()]) == list(range(0, len(res.records), 5))
+        assert f["events"].chunks is not None and f["events"].maxshape == (None,)
+        net0 = qs.io.read_network(f["network0"])
+    assert net0.n_bonds == res.records["n_bonds"][0]
+
+
+def test_resume_from_checkpoint_gives_same_events(tmp_path):
+    full = sever(**SMALL, c=30.0, out=tmp_path / "full.h5", checkpoint_every=5)
+    part = tmp_path / "part.h5"
+    sever(**SMALL, c=30.0, out=part, checkpoint_every=5, max_events=12)
+    res = sever(**SMALL, c=30.0, out=part, checkpoint_every=5, resume=True)
+    a, b = full.records, res.records
+    assert np.array_equal(a["severed"], b["severed"])
+    assert np.allclose(a["t"], b["t"], rtol=1e-12)
+    # equal to the solver's precision (ftol = 1e-10 on forces of order 1e-2)
+    assert np.allclose(a["sigma_xy"], b["sigma_xy"], rtol=1e-9,
+                       atol=1e-9 * np.abs(a["sigma_xy"]).max())
+
+
+def test_resume_after_sigkill(tmp_path):
+    """Kill a CLI run with SIGKILL mid-run; the file is readable and resumes exactly."""
+    args = ["--W", "12", "--z0", "3.9", "--z-min", "2.6", "--gamma", "0.2", "--kappa", "1e-3",
+            "--c", "20", "--seed", "9", "--checkpoint-every", "3", "--no-plot", "--quiet"]
+    ref = tmp_path / "ref.h5"
+    subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", *args, "-o", str(ref)],
+                   check=True, capture_output=True)
+    killed = tmp_path / "killed.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "quasistatic.cli", "sever", *args, "-o",
+                             str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    n = 0
+    while time.time() < deadline:
+        time.sleep(0.05)
+        try:
+            n = read_run(killed)["n_checkpointed"]
+        except Exception:
+            continue
+        if n >= 7:
+            break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    run = read_run(killed)  # readable after the kill
+    assert run["status"] == "running" and run["n_checkpointed"] >= 7
+    assert run["n_checkpointed"] < len(read_run(ref)["events"])
+    subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", *args, "-o", str(killed),
+                    "--resume"], check=True, capture_output=True)
+    a, b = read_run(ref)["events"], read_run(killed)["events"]
+    assert np.array_equal(a["severed"], b["severed"])
+    assert np.allclose(a["t"], b["t"], rtol=1e-12)
+    # equal to the solver's precision (ftol = 1e-10 on forces of order 1e-2)
+    assert np.allclose(a["sigma_xy"], b["sigma_xy"], rtol=1e-9,
+                       atol=1e-9 * np.abs(a["sigma_xy"]).max())
+
+
+@pytest.mark.parametrize("kw,name", [
+    (dict(alpha0=0.0), "alpha0"), (dict(alpha0=-1.0), "alpha0"), (dict(c=float("nan")), "c"),
+    (dict(c=float("inf")), "c"), (dict(z_min=4.0), "z_min"), (dict(W=7), "W"),
+    (dict(kappa=-1.0), "kappa"), (dict(gamma=float("nan")), "gamma"), (dict(on_fail="x"), "on_fail"),
+])
+def test_bad_input_fails_before_work(kw, name):
+    with pytest.raises(ValueError, match=rf"^{name} must"):
+        sever(**dict(SMALL, **kw))
+
+
+def test_unwritable_output_and_mismatched_resume(tmp_path):
+    with pytest.raises(ValueError, match="^out: directory"):
+        sever(**SMALL, out=tmp_path / "missing" / "run.h5")
+    p = tmp_path / "run.h5"
+    sever(**dict(SMALL, z_min=3.6), out=p)
+    with pytest.raises(ValueError, match="resume: parameter gamma differs"):
+        sever(**dict(SMALL, z_min=3.6, gamma=0.3), out=p, resume=True)
+    with pytest.raises(ValueError, match="resume: .* does not exist"):
+        sever(**SMALL, out=tmp_path / "nope.h5", resume=True)
+
+
+def test_cli_sever_writes_record_and_figures(tmp_path):
+    out = tmp_path / "demo.h5"
+    r = subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", "--W", "8", "--z0",
+                        "4.0", "--z-min", "3.0", "-o", str(out), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    figs = tmp_path / "demo_figs"
+    assert (figs / "sigma_z_vs_t.png").stat().st_size > 1000
+    assert (figs / "vs_z.png").stat().st_size > 1000
+    r = subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", "--W", "8", "-o",
+                        str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and "exists" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", "--alpha0", "-1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "alpha0 must be" in r.stderr
