@@ -36,9 +36,10 @@ from .minimum import check_minimum as _check_minimum, curvature_shift, reduced_d
 from .result import MESSAGES, RelaxResult, SolverState, Status
 
 
-def steihaug(A, g, msolve, delta, tol, maxiter):
+def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
     """Steihaug-Toint truncated PCG for ``min g.p + p.A p / 2`` s.t. ``||p||_M <= delta``.
 
+    Stops when ``sqrt(r.M^-1 r) <= tol`` (energy norm) or ``||r||_2 <= tol_abs``.
     Returns ``p, info`` with info = dict(iters, exit in {'converged', 'boundary',
     'negcurv', 'maxiter'}, pMp = ||p||_M^2).  ``p`` is always a descent direction.
     """
@@ -58,6 +59,7 @@ def steihaug(A, g, msolve, delta, tol, maxiter):
 
     if not np.isfinite(rz) or rz <= 0.0:
         return p, dict(iters=0, exit="breakdown", pMp=0.0)
+    tol = tol * np.sqrt(rz)  # relative to the initial energy-norm residual
     for j in range(1, maxiter + 1):
         Ad = A @ d
         kappa = float(d @ Ad)
@@ -78,10 +80,12 @@ def steihaug(A, g, msolve, delta, tol, maxiter):
         p += alpha * d
         r += alpha * Ad
         pMp = pMp_new
-        if np.linalg.norm(r) <= tol:
-            return p, dict(iters=j, exit="converged", pMp=pMp)
         z = msolve(r)
         rz_new = float(r @ z)
+        # stop in the energy norm sqrt(r.M^-1.r) ~ ||error||_A: it weights the floppy
+        # (soft) components properly, unlike ||r||_2, which only sees the stiff ones
+        if np.sqrt(max(rz_new, 0.0)) <= tol or np.linalg.norm(r) <= tol_abs:
+            return p, dict(iters=j, exit="converged", pMp=pMp)
         beta = rz_new / rz
         rz = rz_new
         pMd = beta * (pMd + alpha * dMd)
@@ -123,7 +127,7 @@ def prepare_state(model, state: SolverState | None, *, max_pad_fraction=0.1):
 def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", state=None,
            callback=None, check_minimum=True, maxstep=0.3, curvature_tol=1e-10,
            eta_max=0.5, cg_maxiter=None, fire_fallback=True, stall_steps=10,
-           fire_steps=5000, max_fallbacks=5, delta0=np.inf, verbose=False, refactor="auto", _E0g0=None):
+           fire_steps=5000, max_fallbacks=5, delta0=np.inf, verbose=False, refactor="auto", n_chord=3, _E0g0=None):
     """Trust-region Newton-PCG minimisation of ``model`` from ``x0`` (see module doc).
 
     Parameters
@@ -149,7 +153,8 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
     if state.precond is not None and state.precond_kind != kind:
         state.precond = None
     stats = state.stats
-    counts = dict(nit=0, cg=0, setups=0, nfev=0, fire=0, fallbacks=0, negcurv=0, reject=0)
+    counts = dict(nit=0, cg=0, setups=0, nfev=0, fire=0, fallbacks=0, negcurv=0, reject=0,
+                  chord=0)
     used_fire = False
 
     def fmax_of(g):
@@ -184,9 +189,12 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             if P.positive_definite:
                 exact = True
             else:
-                shift = 0.5 * tau
-                for _ in range(6):
-                    P = pc.Factor(psd_A_fn() + shift * I, order=stats.get("order"))
+                # PSD stand-in; a larger shift than the inertia test needs keeps its pivots
+                # clear of round-off (it only has to precondition)
+                Apsd = psd_A_fn()
+                shift = 1e3 * tau
+                for _ in range(4):
+                    P = pc.Factor(Apsd + shift * I, order=stats.get("order"))
                     counts["setups"] += 1
                     if P.positive_definite:
                         break
@@ -285,7 +293,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             if eta_prev is not None and 0.9 * eta_prev ** 2 > 0.1:
                 eta = max(eta, 0.9 * eta_prev ** 2)
             eta = min(eta, eta_max)
-        tol = max(eta * gn, 1e-3 * ftol)
+        tol, tol_abs = eta, 1e-3 * ftol
         if cg_maxiter is not None:
             cap = cg_maxiter
         elif kind == "factor" and stats.get("t_cg_iter"):
@@ -293,7 +301,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         else:
             cap = 2000
         t0 = time.perf_counter()
-        p, info = steihaug(A, gr, state.precond.solve, delta, tol, cap)
+        p, info = steihaug(A, gr, state.precond.solve, delta, tol, cap, tol_abs)
         dt = T.add("solve", t0)
         counts["cg"] += info["iters"]
         if info["iters"]:
@@ -306,7 +314,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             if exact:
                 stats["A_exact"] = A
             t0 = time.perf_counter()
-            p, info = steihaug(A, gr, P.solve, delta, tol, cap)
+            p, info = steihaug(A, gr, P.solve, delta, tol, cap, tol_abs)
             dt = T.add("solve", t0)
             counts["cg"] += info["iters"]
             if info["iters"]:
@@ -330,35 +338,53 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         pnormM = s * np.sqrt(max(info["pMp"], 0.0))
         noise = 1e-13 * (abs(E) + 1e-300)
         t0 = time.perf_counter()
+        es0, eb0 = model.energy_terms(x)
+
+        def dE_of(xn):
+            # term-by-term energy change relative to x: keeps digits near the minimum
+            es1, eb1 = model.energy_terms(xn)
+            counts["nfev"] += 1
+            v = float(np.sum(es1 - es0) + np.sum(eb1 - eb0))
+            return v if np.isfinite(v) else np.inf
+
         xt = x + step
-        dE = model.energy_change(xt, x)
-        counts["nfev"] += 1
+        dE = dE_of(xt)
+        Et, gt = None, None
+        accepted, alpha, n_ch = False, 1.0, 0
+        if np.isfinite(dE):
+            Et, gt = model.energy_gradient(xt)
+            counts["nfev"] += 1
+            # chord corrections with the factor already at hand: a straight Newton step
+            # along a floppy mechanism stretches bonds at second order; one back-solve
+            # with the same factor pulls them back (a curvilinear step) for the price of a
+            # gradient, which lets the trust region grow along curved valleys
+            while n_ch < n_chord and kind == "factor" and np.all(np.isfinite(gt)):
+                c = np.zeros_like(x)
+                c[dofs] = -state.precond.solve(gt[dofs])
+                xc = xt + _cap(c, maxstep)
+                dEc = dE_of(xc)
+                if not dEc < dE:
+                    break
+                Ec, gc = model.energy_gradient(xc)
+                counts["nfev"] += 1
+                n_ch += 1
+                xt, dE, Et, gt = xc, dEc, Ec, gc
+            counts["chord"] += n_ch
         T.add("eval", t0)
-        accepted, alpha = False, 1.0
-        if not np.isfinite(dE):
-            dE = np.inf
         if pred > 100 * noise:
             rho = -dE / pred
             accepted = rho > 1e-4
         else:
             rho = 1.0  # below energy resolution: judge by the gradient
-        Et, gt = None, None
-        if accepted or pred <= 100 * noise:
-            t0 = time.perf_counter()
-            Et, gt = model.energy_gradient(xt)
-            counts["nfev"] += 1
-            T.add("eval", t0)
-            if pred <= 100 * noise:
-                accepted = bool(np.all(np.isfinite(gt))) and (
-                    np.linalg.norm(gt[free]) < np.linalg.norm(g[free]) or dE < -noise)
+            accepted = gt is not None and bool(np.all(np.isfinite(gt))) and (
+                np.linalg.norm(gt[free]) < np.linalg.norm(g[free]) or dE < -noise)
         if not accepted:
             counts["reject"] += 1
             # backtrack along the (descent) step rather than solving again
             alpha = 0.5
             while alpha > 1e-4:
                 xt = x + alpha * step
-                dE = model.energy_change(xt, x)
-                counts["nfev"] += 1
+                dE = dE_of(xt)
                 if np.isfinite(dE) and -dE >= 1e-4 * alpha * max(-gp, 0.0) and dE < -noise:
                     accepted = True
                     break
@@ -375,7 +401,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         if verbose:
             print(f"it {counts['nit']:4d} E={E:.12e} fmax={fm:.2e} exit={info['exit']:9s} "
                   f"cg={info['iters']:4d} fresh={fresh} exact={getattr(state.precond, 'exact', None)} "
-                  f"s={s:.2e} rho={rho:.3f} acc={accepted} alpha={alpha:.2e} delta={delta:.2e}")
+                  f"s={s:.2e} rho={rho:.3f} acc={accepted} alpha={alpha:.2e} delta={delta:.2e} ch={n_ch}")
         if accepted:
             if not (np.isfinite(Et) and np.all(np.isfinite(gt))):
                 status, where = Status.NONFINITE, f"energy/gradient after Newton step {counts['nit']}"
@@ -383,6 +409,13 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
                 E, g = Et, gt
                 break
             progress = dE < -noise or fmax_of(gt) < 0.5 * fm
+            if not fresh and kind == "factor":
+                # a stale factor that gave a poor interior Newton step, or a PSD stand-in
+                # while no negative curvature shows up: refactorise (cheap next to the
+                # extra steps a poor model of the floppy modes costs)
+                weak = info["exit"] == "converged" and (
+                    np.linalg.norm(gt[dofs]) > 0.5 * gn or not getattr(state.precond, "exact", False))
+                need_setup = need_setup or weak
             n_bad = 0 if progress else n_bad + 1
             x, E, g = xt, Et, gt
             gn_prev, eta_prev = gn, eta
@@ -426,7 +459,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         status=int(status), message=msg, nit=counts["nit"], cg_iters=counts["cg"],
         n_setups=counts["setups"], nfev=counts["nfev"], fire_iters=counts["fire"],
         n_fallbacks=counts["fallbacks"], n_negcurv_steps=counts["negcurv"],
-        n_rejected=counts["reject"],
+        n_rejected=counts["reject"], n_chord_steps=counts["chord"],
         time=dict(T.t, total=total),
         method_used="fire2+newton" if used_fire else "newton",
         min_check=min_info, state=state, preconditioner=kind)

@@ -1,0 +1,120 @@
+"""Benchmark of the relaxation solver on the severing scene (issue 3 performance goals).
+
+Scene: W x W network, z = 3.3, kappa = 1e-5, gamma = 0.2, ftol = 1e-10.
+1. cold start from the affine state (Newton with kappa continuation; plain Newton too);
+2. ``--events`` severing events: cut a random active bond, prune, rebuild the model, relax
+   warm from the previous positions with the previous ``res.state``;
+3. FIRE 2.0 (the package's own) from the same start on the first ``--fire-events`` events.
+
+Prints medians and the ratios to the goals from this one run (no timing asserts).
+Usage: python validation/bench_relax.py --W 64 --events 15 --fire-events 3
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+import quasistatic as q
+from quasistatic.solvers import relax
+
+
+def cold(net, **kw):
+    m = net.model()
+    t = time.perf_counter()
+    r = relax(m, net.x.ravel(), **kw)
+    return r, time.perf_counter() - t
+
+
+def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print):
+    rows = []
+    for e in range(n):
+        act = np.flatnonzero(net.active)
+        b = rng.choice(act)
+        net.active[b] = False
+        net.prune()
+        m = net.model()
+        t = time.perf_counter()
+        r = relax(m, x, state=state)
+        dt = time.perf_counter() - t
+        row = dict(event=e, t=dt, nit=r.nit, cg=r.cg_iters, setups=r.n_setups,
+                   success=bool(r.success), method=r.method_used, energy=r.energy,
+                   fire_fallback_iters=r.fire_iters,
+                   t_assembly=r.time["assembly"], t_setup=r.time["setup"],
+                   t_solve=r.time["solve"], t_eval=r.time.get("eval", 0.0),
+                   move=float(np.max(np.hypot(*(r.x - x).reshape(-1, 2).T))))
+        if e < fire_events:
+            t = time.perf_counter()
+            rf = relax(m, x, method="fire2", maxiter=fire_maxiter)
+            row.update(t_fire2=time.perf_counter() - t, fire2_iters=rf.fire_iters,
+                       fire2_success=bool(rf.success), fire2_fmax=rf.fmax,
+                       fire2_energy=rf.energy)
+        rows.append(row)
+        log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}))
+        x, state = r.x, r.state
+    return rows, x, state
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--W", type=int, nargs="+", default=[64])
+    ap.add_argument("--z", type=float, default=3.3)
+    ap.add_argument("--kappa", type=float, default=1e-5)
+    ap.add_argument("--gamma", type=float, default=0.2)
+    ap.add_argument("--events", type=int, default=15)
+    ap.add_argument("--fire-events", type=int, default=3)
+    ap.add_argument("--fire-maxiter", type=int, default=40000)
+    ap.add_argument("--plain-cold", action="store_true", help="also time cold start without continuation")
+    ap.add_argument("--seed", type=int, default=1)
+    a = ap.parse_args(argv)
+    goals = {64: 0.1, 128: 0.5}
+    summary = {}
+    for W in a.W:
+        net = q.make_network(W, a.z, kappa=a.kappa, gamma=a.gamma, seed=a.seed)
+        print(f"# W={W} z={net.z:.3f} nodes={net.n_nodes} bonds={net.n_bonds}", flush=True)
+        r, tc = cold(net, kappa_continuation=True)
+        print(f"cold (kappa continuation): {tc:.2f} s  nit={r.nit} setups={r.n_setups} "
+              f"success={r.success} E={r.energy:.10e} fmax={r.fmax:.1e}  [goal W=64: <= 5 s]",
+              flush=True)
+        if a.plain_cold:
+            r2, tc2 = cold(net)
+            print(f"cold (plain Newton):       {tc2:.2f} s  nit={r2.nit} success={r2.success} "
+                  f"E={r2.energy:.10e}", flush=True)
+        net.x = r.x.reshape(-1, 2)
+        rng = np.random.default_rng(a.seed + 100)
+        rows, _, _ = events(net, r.x, r.state, a.events, rng, a.fire_events, a.fire_maxiter)
+        t = np.array([row["t"] for row in rows])
+        nit = np.array([row["nit"] for row in rows])
+        ok = np.mean([row["success"] for row in rows])
+        med = float(np.median(t))
+        line = (f"W={W}: event median {med:.3f} s, mean {t.mean():.3f} s, max {t.max():.3f} s; "
+                f"Newton its median {np.median(nit):.0f} mean {nit.mean():.1f} max {nit.max()}; "
+                f"success {ok:.0%}")
+        if W in goals:
+            line += f"; goal {goals[W]} s -> ratio median/goal = {med / goals[W]:.2f}"
+        print(line)
+        fr = [row for row in rows if "t_fire2" in row]
+        if fr:
+            sp_ = [row["t_fire2"] / row["t"] for row in fr]
+            conv = [row["fire2_success"] for row in fr]
+            print(f"W={W}: FIRE 2.0 from the same starts: times {[round(row['t_fire2'], 1) for row in fr]} s, "
+                  f"converged {conv}; speed-up Newton vs FIRE2 median {np.median(sp_):.0f}x "
+                  f"(lower bound where FIRE2 hit maxiter) [goal >= 100x]; energy diff "
+                  f"{[float('%.1e' % (abs(row['fire2_energy'] - row['energy']) / abs(row['energy']))) for row in fr]}")
+        summary[W] = dict(cold=tc, median=med, mean=float(t.mean()), n_nodes=net.n_nodes)
+    if len(summary) > 1:
+        Ws = sorted(summary)
+        n = np.array([summary[w]["n_nodes"] for w in Ws], float)
+        m = np.array([summary[w]["median"] for w in Ws])
+        c = np.array([summary[w]["cold"] for w in Ws])
+        print("scaling: W, nodes, event median (s), cold (s):")
+        for w, nn, mm, cc in zip(Ws, n, m, c):
+            print(f"  {w:4d} {int(nn):7d} {mm:8.3f} {cc:8.2f}")
+        print(f"  exponent (event median ~ nodes^p): p = {np.polyfit(np.log(n), np.log(m), 1)[0]:.2f}; "
+              f"cold: p = {np.polyfit(np.log(n), np.log(c), 1)[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
