@@ -235,11 +235,16 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         p.print_help()
         return 2
+    from .severing import RelaxationError
+
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, PermissionError) as exc:
         print(f"quasistatic {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except RelaxationError as exc:
+        print(f"quasistatic {args.command}: relaxation failed: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover

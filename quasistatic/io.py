@@ -380,3 +380,28 @@ def read_run(path) -> dict:
     pruned = [flat[offs[i]:offs[i + 1]] for i in range(len(ev))]
     return dict(params=attrs, events=ev, pruned=pruned, n_checkpointed=n,
                 status=attrs.get("status"), stop_reason=attrs.get("stop_reason"))
+
+
+SHEAR_FORMAT = "quasistatic.shear"
+
+
+def write_shear(path, result, options: dict) -> None:
+    """Write an incremental-shear result: attrs (network parameters, options), ``records``
+    (:data:`quasistatic.shear.SHEAR_DTYPE`), ``network/`` (at the last strain)."""
+    _check_writable(path)
+    net = result.network
+    tmp = f"{path}.tmp"
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update(format=SHEAR_FORMAT, format_version=1, package_version=__version__,
+                       W=net.lattice.W, z=net.z, kappa=net.kappa, mu=net.mu,
+                       n_refined=result.n_refined, **options)
+        f.create_dataset("records", data=result.records, maxshape=(None,), chunks=True)
+        write_network(f.create_group("network"), net)
+    os.replace(tmp, path)
+
+
+def read_shear(path) -> dict:
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != SHEAR_FORMAT:
+            raise ValueError(f"{path!r} is not a quasistatic shear run")
+        return dict(params=dict(f.attrs), records=f["records"][()])

@@ -1,0 +1,209 @@
+r"""Incremental (quasi-static) simple shear and the linear-response shear modulus.
+
+Protocol (:func:`shear`): a network at fixed topology is taken through a strain schedule
+(log-spaced from ``gamma_min``, refined where the modulus changes fast); each step is
+warm-started from the previous minimum plus the affine increment ``dgamma*Y*ex``, relaxed,
+and recorded.
+
+Differential modulus from linear response at a minimum ``x*(gamma)``::
+
+    K = d sigma_xy / d gamma = (1/A) [ d2H/dgamma2 - Xi^T H^{-1} Xi ],   Xi = d(grad)/dgamma
+
+with the derivatives taken at fixed node positions (only the image shifts move) and ``H``
+restricted to the free DOFs with the two translations pinned.  The same solve gives the
+nonaffine response ``dx/dgamma = -H^{-1} Xi``, whose non-affine part defines the
+differential nonaffinity ``Gamma_diff = <|dx/dgamma - Y ex - <.>|^2>``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from .network import Network, check_params
+from .stress import observables
+
+SHEAR_FIELDS = [
+    ("gamma", "f8"), ("sigma_xx", "f8"), ("sigma_xy", "f8"), ("sigma_yx", "f8"),
+    ("sigma_yy", "f8"), ("K", "f8"), ("H_stretch", "f8"), ("H_bend", "f8"),
+    ("H_total", "f8"), ("bend_fraction", "f8"), ("nonaffinity", "f8"),
+    ("diff_nonaffinity", "f8"), ("fmax", "f8"), ("converged", "i1"), ("nit", "i8"),
+    ("lr_cg_iters", "i8"), ("relax_time", "f8"), ("z", "f8"),
+]
+SHEAR_DTYPE = np.dtype(SHEAR_FIELDS)
+
+
+def linear_response(model, x, *, rtol=1e-10, maxiter=50):
+    """Differential shear modulus and nonaffine velocity at a minimum ``x``.
+
+    Returns ``(K, dxdg, info)``: ``K`` (units mu/l0), ``dxdg`` the flat (2N,) derivative
+    of the equilibrium positions with respect to gamma (zero on frozen DOFs), and ``info``
+    with the CG iterations of the refinement.  The solve is PCG on the reduced exact
+    Hessian preconditioned by its sparse factorisation (:class:`solvers.precond.Factor`);
+    a tiny shift (1e-13 of the spectral bound) regularises exact floppy zero modes.
+    """
+    from .solvers.minimum import reduced_dofs
+    from .solvers.precond import Factor
+
+    A_area = model.box.area
+    d2 = model.d2H_dgamma2(x)
+    Xi = model.mixed_gradient_gamma(x)
+    dofs, _ = reduced_dofs(model)
+    dxdg = np.zeros(model.n_dof)
+    if len(dofs) == 0:
+        return d2 / A_area, dxdg, dict(cg_iters=0)
+    H = model.hessian(x, pad_frozen=False).tocsr()[dofs][:, dofs]
+    scale = abs(H).sum(axis=1).max()
+    Hs = (H + 1e-13 * scale * sp.eye(len(dofs), format="csr")).tocsc()
+    F = Factor(Hs)
+    b = Xi[dofs]
+    u0 = F.solve(b)
+    it = [0]
+
+    def cb(_):
+        it[0] += 1
+
+    M = sla.LinearOperator(H.shape, matvec=F.solve)
+    u, flag = sla.cg(H, b, x0=u0, rtol=rtol, maxiter=maxiter, M=M, callback=cb)
+    if not np.all(np.isfinite(u)):
+        raise FloatingPointError("linear_response: non-finite solution (singular Hessian?)")
+    dxdg[dofs] = -u
+    K = (d2 - b @ u) / A_area
+    return float(K), dxdg, dict(cg_iters=it[0], cg_flag=int(flag))
+
+
+def differential_nonaffinity(model, dxdg, X) -> float:
+    """``<|dx/dgamma - Y ex - mean|^2>`` over used nodes (dimensionless)."""
+    v = dxdg.reshape(-1, 2).copy()
+    v[:, 0] -= X[:, 1]
+    v = v[model.used]
+    v -= v.mean(axis=0)
+    return float(np.mean(np.einsum("ij,ij->i", v, v)))
+
+
+def strain_schedule(gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10) -> np.ndarray:
+    """Log-spaced strains from ``gamma_min`` to ``gamma_max`` (inclusive)."""
+    if not (0 < gamma_min < gamma_max) or not math.isfinite(gamma_max):
+        raise ValueError(f"gamma_min, gamma_max must satisfy 0 < gamma_min < gamma_max < inf, "
+                         f"got {gamma_min}, {gamma_max}")
+    if steps_per_decade < 1:
+        raise ValueError(f"steps_per_decade must be >= 1, got {steps_per_decade}")
+    n = max(int(round(steps_per_decade * math.log10(gamma_max / gamma_min))), 1) + 1
+    return np.geomspace(gamma_min, gamma_max, n)
+
+
+@dataclass
+class ShearResult:
+    """Records (structured array :data:`SHEAR_DTYPE`, one row per strain step) and the
+    network at the last strain."""
+
+    records: np.ndarray
+    network: Network
+    timings: dict = field(default_factory=dict)
+    n_refined: int = 0
+
+
+def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10,
+          refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10, method="newton",
+          preconditioner="auto", on_fail="raise", callback=None, progress=None,
+          out=None) -> ShearResult:
+    """Quasi-static shear of ``net`` through a strain schedule.
+
+    Parameters
+    ----------
+    net : Network (its current positions and gamma are the start; usually gamma = 0)
+    gammas : explicit increasing strains, or None for :func:`strain_schedule`
+    refine : insert the geometric midpoint of a step where K changes by more than
+        ``refine_factor`` (or changes sign), up to ``max_refine`` halvings per step
+    ftol, method, preconditioner : passed to :func:`quasistatic.solvers.relax`
+    on_fail : "raise" or "flag" for a relaxation that does not converge
+    callback : ``callback(row)`` per step; StopIteration ends the protocol
+    out : optional HDF5 path for the records (same conventions as severing runs)
+
+    Returns
+    -------
+    ShearResult
+    """
+    from .solvers import relax
+
+    if gammas is None:
+        gammas = strain_schedule(gamma_min, gamma_max, steps_per_decade)
+    gammas = np.asarray(gammas, dtype=float)
+    for g in gammas:
+        check_params(gamma=g)
+    if np.any(np.diff(gammas) <= 0):
+        raise ValueError("gammas must be strictly increasing")
+    if on_fail not in ("raise", "flag"):
+        raise ValueError(f"on_fail must be 'raise' or 'flag', got {on_fail!r}")
+    if refine_factor <= 1:
+        raise ValueError(f"refine_factor must be > 1, got {refine_factor}")
+    net = net.copy()
+    X = net.lattice.X
+    state = None
+    rows = []
+    timings = dict(relax=0.0, linear_response=0.0)
+    n_refined = 0
+
+    def step(g):
+        nonlocal state
+        net.set_gamma(g, affine=True)
+        m = net.model()
+        t0 = time.perf_counter()
+        res = relax(m, net.x.ravel(), ftol=ftol, method=method, preconditioner=preconditioner,
+                    state=state)
+        timings["relax"] += (dt := time.perf_counter() - t0)
+        state = res.state
+        if not res.success and on_fail == "raise":
+            from .severing import RelaxationError
+
+            raise RelaxationError(f"shear: relaxation at gamma={g:.6g} did not converge "
+                                  f"({res.message}, fmax={res.fmax:.3g})")
+        net.x = res.x.reshape(-1, 2).copy()
+        t1 = time.perf_counter()
+        K, dxdg, info = linear_response(m, res.x)
+        timings["linear_response"] += time.perf_counter() - t1
+        obs = observables(m, res.x, X)
+        row = {k: obs[k] for k in SHEAR_DTYPE.names if k in obs}
+        row.update(gamma=g, K=K, diff_nonaffinity=differential_nonaffinity(m, dxdg, X),
+                   converged=int(res.success), nit=int(res.nit),
+                   lr_cg_iters=int(info["cg_iters"]), relax_time=dt)
+        return row
+
+    def changed_fast(a, b):
+        Ka, Kb = a["K"], b["K"]
+        if Ka <= 0 or Kb <= 0:
+            return (Ka > 0) != (Kb > 0)
+        return max(Ka / Kb, Kb / Ka) > refine_factor
+
+    queue = [(g, 0) for g in gammas]
+    prev = prev_x = None
+    while queue:
+        g, depth = queue.pop(0)
+        row = step(g)
+        if refine and prev is not None and depth < max_refine and changed_fast(prev, row):
+            # redo this step in two halves, from the previous minimum
+            net.x, net.gamma = prev_x.copy(), prev["gamma"]
+            queue[:0] = [(math.sqrt(prev["gamma"] * g), depth + 1), (g, depth + 1)]
+            n_refined += 1
+            continue
+        rows.append(row)
+        prev, prev_x = row, net.x.copy()
+        if callback is not None:
+            try:
+                callback(dict(row))
+            except StopIteration:
+                break
+    rec = np.zeros(len(rows), dtype=SHEAR_DTYPE)
+    for k in SHEAR_DTYPE.names:
+        rec[k] = [r.get(k, np.nan) for r in rows]
+    result = ShearResult(rec, net, timings, n_refined)
+    if out is not None:
+        from .io import write_shear
+
+        write_shear(out, result, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
+                                      ftol=ftol, method=method, preconditioner=preconditioner))
+    return result
