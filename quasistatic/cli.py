@@ -113,6 +113,27 @@ def cmd_sever(args) -> int:
     return 0
 
 
+def cmd_shear(args) -> int:
+    from .shear import shear, strain_schedule
+
+    net = _get_network(args)
+    net.set_gamma(0.0, affine=True)
+    gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
+    res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
+                preconditioner=args.preconditioner, out=args.out)
+    print(f"{'gamma':>10} {'sigma_xy':>11} {'K':>11} {'Hb/Ht':>7} {'dGamma':>10}")
+    for r in res.records:
+        print(f"{r['gamma']:10.4g} {r['sigma_xy']:11.4e} {r['K']:11.4e} "
+              f"{r['bend_fraction']:7.3f} {r['diff_nonaffinity']:10.4g}")
+    print(f"{len(res.records)} steps ({res.n_refined} refinements); wrote {args.out}")
+    if not args.no_plot:
+        from .plots import plot_shear
+
+        for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs"):
+            print(f"wrote {f}")
+    return 0
+
+
 def cmd_plot(args) -> int:
     from .plots import plot_run_file
 
@@ -213,6 +234,23 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a relaxation that does not converge stops the run (raise) or is "
                          "recorded with converged=0 (flag)")
     s.set_defaults(func=cmd_sever)
+
+    sh = sub.add_parser("shear", help="incremental shear: sigma, K, energies, nonaffinity vs gamma",
+                        description="Take one network through a log-spaced strain schedule "
+                                    "(refined where the modulus changes fast), relaxing at "
+                                    "each step; K = dsigma/dgamma from linear response.")
+    _network_args(sh, W=32, z=3.3, gamma=0.0, kappa=1e-5)
+    sh.add_argument("--gamma-min", type=float, default=1e-3, help="first strain (default 1e-3)")
+    sh.add_argument("--gamma-max", type=float, default=1.0, help="last strain (default 1)")
+    sh.add_argument("--steps-per-decade", type=int, default=10, help="default 10")
+    sh.add_argument("--no-refine", action="store_true", help="no automatic refinement")
+    sh.add_argument("--ftol", type=float, default=1e-10, help="max |force| (default 1e-10)")
+    sh.add_argument("--method", default="newton", help="newton | fire | fire2")
+    sh.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
+    sh.add_argument("-o", "--out", default="shear.h5", help="HDF5 output (default shear.h5)")
+    sh.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
+    sh.add_argument("--no-plot", action="store_true", help="do not write figures")
+    sh.set_defaults(func=cmd_shear)
 
     pl = sub.add_parser("plot", help="the paper's panels of severing runs as PNG",
                         description="Plot sigma and z against t, and sigma, H_bend/H_total "

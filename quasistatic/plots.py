@@ -97,3 +97,25 @@ def plot_run_file(path, out_dir=None, z_c=None) -> list[str]:
     title = (f"W={p['W']}  gamma={p['gamma']}  kappa={p['kappa']:g}  c={p['c']:g}  "
              f"seed={p['seed']}")
     return plot_runs([(f"c={p['c']:g}", run["events"])], out_dir, z_c=z_c, title=title)
+
+
+def plot_shear(records, out_dir) -> list[str]:
+    """sigma_xy, K, H_bend/H_total and the differential nonaffinity against gamma."""
+    plt = _plt()
+    os.makedirs(out_dir, exist_ok=True)
+    fig, ax = plt.subplots(4, 1, figsize=(5, 9), sharex=True)
+    g = records["gamma"]
+    ax[0].loglog(g, np.abs(records["sigma_xy"]), ".-")
+    ax[0].set_ylabel(r"$|\sigma_{xy}|$")
+    ax[1].loglog(g, np.abs(records["K"]), ".-")
+    ax[1].set_ylabel(r"$K = d\sigma_{xy}/d\gamma$")
+    ax[2].semilogx(g, records["bend_fraction"], ".-")
+    ax[2].set_ylabel(r"$H_\mathrm{bend}/H_\mathrm{total}$")
+    ax[3].loglog(g, records["diff_nonaffinity"], ".-")
+    ax[3].set_ylabel(r"$\delta\Gamma$")
+    ax[3].set_xlabel(r"$\gamma$")
+    fig.tight_layout()
+    f = os.path.join(out_dir, "shear.png")
+    fig.savefig(f, dpi=120)
+    plt.close(fig)
+    return [f]

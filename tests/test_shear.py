@@ -1,0 +1,68 @@
+"""Incremental shear: linear response against finite differences, schedule refinement."""
+import numpy as np
+import pytest
+
+import quasistatic as qs
+from quasistatic.shear import differential_nonaffinity, linear_response, shear, strain_schedule
+from quasistatic.transition import first_crossing
+
+
+def _relaxed(net, gamma, x0):
+    n = net.copy()
+    n.x = x0.reshape(-1, 2).copy()
+    n.set_gamma(gamma, affine=True)
+    m = n.model()
+    r = qs.relax(m, n.x.ravel(), ftol=1e-12)
+    assert r.success, r.message
+    return m, r.x
+
+
+@pytest.mark.parametrize("z,kappa,gamma", [(3.6, 1e-3, 0.1), (4.5, 1e-2, 0.02), (3.3, 1e-4, 0.3)])
+def test_linear_response_modulus_equals_fd_of_stress(z, kappa, gamma):
+    net = qs.make_network(10, z, kappa=kappa, gamma=0.0, seed=2)
+    m0, x0 = _relaxed(net, gamma, net.x.ravel())
+    K, dxdg, info = linear_response(m0, x0)
+    h = 1e-5 * max(gamma, 1e-2)
+    net0 = net.copy()
+    net0.x = x0.reshape(-1, 2)
+    net0.gamma = gamma
+    mp, xp = _relaxed(net0, gamma + h, x0)
+    mm, xm = _relaxed(net0, gamma - h, x0)
+    fd = (qs.stress_tensor(mp, xp)[0, 1] - qs.stress_tensor(mm, xm)[0, 1]) / (2 * h)
+    assert K == pytest.approx(fd, rel=1e-4)
+    # the same solve gives dx/dgamma: compare its nonaffine part with the FD of positions
+    fd_dx = (xp - xm) / (2 * h)
+    X = net.lattice.X
+    dg_lr = differential_nonaffinity(m0, dxdg, X)
+    dg_fd = differential_nonaffinity(m0, fd_dx, X)
+    assert dg_lr == pytest.approx(dg_fd, rel=1e-3)
+
+
+def test_stiffening_and_refinement_bracket_the_transition():
+    net = qs.make_network(12, 3.3, kappa=1e-6, seed=4)
+    base = strain_schedule(1e-2, 1.0, 5)
+    res = shear(net, base, refine=True, refine_factor=3.0, max_refine=3)
+    rec = res.records
+    assert res.n_refined > 0 and len(rec) > len(base)
+    assert np.all(np.diff(rec["gamma"]) > 0) and np.all(rec["converged"] == 1)
+    # bending plateau at small strain, stretching-dominated stiff state at large strain
+    assert rec["bend_fraction"][0] > 0.5 > rec["bend_fraction"][-1]
+    assert rec["K"][-1] > 100 * rec["K"][0]
+    gc = first_crossing(rec["gamma"], rec["bend_fraction"], 0.5, log=True)
+    i = np.searchsorted(base, gc)
+    inside = (rec["gamma"] > base[i - 1]) & (rec["gamma"] < base[i])
+    assert inside.any()  # refined points were inserted in the base step holding gamma_c
+    # K agrees with the finite difference of the recorded stress along the curve
+    g, s = rec["gamma"], rec["sigma_xy"]
+    fd = np.gradient(s, g)
+    ok = rec["bend_fraction"] < 0.1
+    assert np.allclose(rec["K"][ok][1:-1], fd[ok][1:-1], rtol=0.3)
+
+
+def test_schedule_validation():
+    with pytest.raises(ValueError, match="gamma_min"):
+        strain_schedule(0.0, 1.0)
+    with pytest.raises(ValueError, match="steps_per_decade"):
+        strain_schedule(1e-3, 1.0, 0)
+    g = strain_schedule(1e-3, 1.0, 10)
+    assert g[0] == 1e-3 and g[-1] == pytest.approx(1.0) and len(g) == 31
