@@ -131,3 +131,15 @@ def inf_norm(A) -> float:
         return 0.0
     rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
     return float(np.bincount(rows, weights=np.abs(A.data), minlength=A.shape[0]).max())
+
+
+def add_diag(A, shift):
+    """``A + shift*I`` keeping every stored entry, explicit zeros included.
+
+    A sparse ``A + shift*eye`` drops explicit zeros; at a symmetric state (the affine start,
+    straight fibers) many Hessian entries are exactly zero, and an ordering computed on
+    that thinner pattern fills in four times more once the entries become non-zero.
+    """
+    B = A.tocsr(copy=True)
+    B.setdiag(B.diagonal() + shift)
+    return B

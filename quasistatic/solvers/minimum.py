@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .assembly import HessianAssembler, inf_norm
+from .assembly import HessianAssembler, add_diag, inf_norm
 from .precond import Factor
 
 
@@ -67,7 +67,7 @@ def check_minimum(model, x, *, curvature_tol=1e-10, assembler=None, dofs=None, p
     tau, _ = curvature_shift(A, curvature_tol)
     out["tau"] = tau
     n = A.shape[0]
-    F = Factor(A + (0.5 * tau) * sp.eye(n, format="csr"), order=order)
+    F = Factor(add_diag(A, 0.5 * tau), order=order)
     out["factor"] = F
     w = None
     if F.symmetric:

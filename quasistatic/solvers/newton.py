@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import precond as pc
-from .assembly import HessianAssembler, inf_norm
+from .assembly import HessianAssembler, add_diag, inf_norm
 from .fire import _cap, fire
 from .minimum import check_minimum as _check_minimum, curvature_shift, reduced_dofs
 from .result import MESSAGES, RelaxResult, SolverState, Status
@@ -183,7 +183,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         I = sp.eye(n, format="csr")
         exact = False
         if kind == "factor":
-            P = pc.Factor(A + (0.5 * tau) * I, order=stats.get("order"))
+            P = pc.Factor(add_diag(A, 0.5 * tau), order=stats.get("order"))
             counts["setups"] += 1
             stats["order"] = P.order
             if P.positive_definite:
@@ -194,13 +194,13 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
                 Apsd = psd_A_fn()
                 shift = 1e3 * tau
                 for _ in range(4):
-                    P = pc.Factor(Apsd + shift * I, order=stats.get("order"))
+                    P = pc.Factor(add_diag(Apsd, shift), order=stats.get("order"))
                     counts["setups"] += 1
                     if P.positive_definite:
                         break
                     shift *= 100.0
         elif kind == "amg":
-            P = pc.AMG(psd_A_fn() + (0.5 * tau) * I)
+            P = pc.AMG(add_diag(psd_A_fn(), 0.5 * tau))
             counts["setups"] += 1
         else:
             P = pc.Jacobi(A)
