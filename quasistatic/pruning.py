@@ -122,6 +122,86 @@ def remove_unstrainable(n_nodes, bonds, images, active):
     return active & ~kill, int(kill.sum()), mismatch
 
 
+def edge_blocks(n_nodes, edges):
+    """Biconnected components of the edges of a simple graph (iterative Hopcroft-Tarjan).
+
+    ``edges`` (m, 2) int.  Returns ``block`` (m,), the block label of every edge.  A node
+    whose edges lie in two or more blocks is an articulation point.  This is the hot part of
+    pruning during severing, so it runs on flat Python lists rather than a networkx graph
+    (about 5x faster at W = 64); :func:`edge_blocks_nx` is the networkx reference that the
+    tests compare it with.
+    """
+    m = len(edges)
+    if m == 0:
+        return np.zeros(0, np.int64)
+    ends = np.concatenate([edges[:, 0], edges[:, 1]])
+    other = np.concatenate([edges[:, 1], edges[:, 0]])
+    eid = np.concatenate([np.arange(m), np.arange(m)])
+    order = np.argsort(ends, kind="stable")
+    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).tolist()
+    nbr = other[order].tolist()
+    nid = eid[order].tolist()
+    disc = [-1] * n_nodes
+    low = [0] * n_nodes
+    block = [-1] * m
+    nb = 0
+    clock = 0
+    for root in np.unique(edges).tolist():
+        if disc[root] != -1:
+            continue
+        disc[root] = low[root] = clock
+        clock += 1
+        vs, pes, ks = [root], [-1], [start[root]]
+        estack = []
+        while vs:
+            v = vs[-1]
+            k = ks[-1]
+            if k < start[v + 1]:
+                ks[-1] = k + 1
+                e = nid[k]
+                if e == pes[-1]:
+                    continue
+                w = nbr[k]
+                dw = disc[w]
+                if dw == -1:
+                    estack.append(e)
+                    disc[w] = low[w] = clock
+                    clock += 1
+                    vs.append(w)
+                    pes.append(e)
+                    ks.append(start[w])
+                elif dw < disc[v]:
+                    estack.append(e)  # back edge to an ancestor
+                    if dw < low[v]:
+                        low[v] = dw
+            else:
+                vs.pop()
+                pe = pes.pop()
+                ks.pop()
+                if vs:
+                    u = vs[-1]
+                    if low[v] < low[u]:
+                        low[u] = low[v]
+                    if low[v] >= disc[u]:  # u separates v's subtree: close a block
+                        while True:
+                            e2 = estack.pop()
+                            block[e2] = nb
+                            if e2 == pe:
+                                break
+                        nb += 1
+    return np.asarray(block, dtype=np.int64)
+
+
+def edge_blocks_nx(n_nodes, edges):
+    """networkx reference for :func:`edge_blocks` (same partition, other labels)."""
+    G = nx.Graph()
+    G.add_edges_from((int(u), int(v), {"k": k}) for k, (u, v) in enumerate(edges))
+    block = np.full(len(edges), -1, dtype=np.int64)
+    for n, comp in enumerate(nx.biconnected_component_edges(G)):
+        block[[G.edges[e]["k"] for e in comp]] = n
+    return block
+
+
 def remove_hinged(n_nodes, bonds, active, mismatch, trip_bonds=None):
     """Drop parts that hang by one node with no triplet across it and no y-winding.
 
@@ -129,19 +209,23 @@ def remove_hinged(n_nodes, bonds, active, mismatch, trip_bonds=None):
     count); None means no bending (kappa = 0).  Returns (mask, removed).
     """
     idx = np.flatnonzero(active)
-    G = nx.Graph()
     b = bonds[idx]
-    G.add_edges_from((int(u), int(v), {"b": int(k)}) for (u, v), k in zip(b, idx))
-    art = set(nx.articulation_points(G))
-    if not art:
+    blk = edge_blocks(n_nodes, b)
+    # articulation points: nodes whose bonds lie in two or more blocks
+    nodes = np.concatenate([b[:, 0], b[:, 1]])
+    nblk = int(blk.max()) + 1
+    key = np.unique(nodes * nblk + np.concatenate([blk, blk]))  # distinct (node, block)
+    nb_pairs = np.stack([key // nblk, key % nblk], 1)
+    cnt = np.bincount(nb_pairs[:, 0], minlength=n_nodes)
+    art_mask = cnt >= 2
+    if not art_mask.any():
         return active, 0
+    art = set(np.flatnonzero(art_mask).tolist())
     block_of = np.full(len(bonds), -1)
-    blocks = []
-    for k, edges in enumerate(nx.biconnected_component_edges(G)):
-        ids = [G.edges[e]["b"] for e in edges]
-        block_of[ids] = k
-        blocks.append(ids)
-    nblk = len(blocks)
+    block_of[idx] = blk
+    order_b = np.argsort(blk, kind="stable")
+    splits = np.searchsorted(blk[order_b], np.arange(nblk + 1))
+    blocks = [idx[order_b[splits[k]:splits[k + 1]]] for k in range(nblk)]
     block_y = np.zeros(nblk, dtype=bool)
     wy = idx[mismatch[idx, 1] != 0]
     block_y[block_of[wy]] = True
@@ -154,12 +238,10 @@ def remove_hinged(n_nodes, bonds, active, mismatch, trip_bonds=None):
         across = bl1 != bl2
         for v, p, q in zip(centre[across], bl1[across], bl2[across]):
             joins.setdefault(int(v), []).append((int(p), int(q)))
-    # block-cut tree
+    # block-cut tree: the blocks at each articulation point
     blocks_at = {}
-    for k, ids in enumerate(blocks):
-        nodes = set(bonds[ids].ravel().tolist())
-        for v in nodes & art:
-            blocks_at.setdefault(v, []).append(k)
+    for v, k in nb_pairs[art_mask[nb_pairs[:, 0]]].tolist():
+        blocks_at.setdefault(v, []).append(k)
     # block-cut tree, rooted in every cluster at a y-winding block (clusters without one
     # were removed by rule 2)
     visited = np.zeros(nblk, dtype=bool)

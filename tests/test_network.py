@@ -231,3 +231,17 @@ def test_triangle_hanging_by_one_node_is_pruned(use_triplets):
     trips = lat.triplets()[0] if use_triplets else None
     out, rep = prune(N, lat.bonds, lat.images, active, trips)
     assert np.array_equal(out, fib) and rep.hinged == 3
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_edge_blocks_match_networkx(seed):
+    """The fast biconnected-component finder partitions edges exactly like networkx."""
+    from quasistatic.pruning import edge_blocks, edge_blocks_nx
+
+    lat, raw = _raw_diluted(10, 2.6 + 0.3 * seed, seed)
+    e = lat.bonds[raw]
+    a, b = edge_blocks(lat.n_nodes, e), edge_blocks_nx(lat.n_nodes, e)
+    assert np.all(a >= 0)
+    # same partition: the label maps are one-to-one
+    pairs = set(zip(a.tolist(), b.tolist()))
+    assert len(pairs) == len(set(a.tolist())) == len(set(b.tolist()))
