@@ -220,13 +220,27 @@ class _Runner:
         self.relaxed_at = -1  # event index of the last relaxation
         self.snapshots = []  # (event, positions, active) not yet written
 
-    def relax(self) -> dict:
-        """Relax the current topology warm-started from the current positions."""
+    def relax(self, cold=False) -> dict:
+        """Relax the current topology warm-started from the current positions.
+
+        ``cold``: the start is the affine state (event 0); it is relaxed by kappa
+        continuation (from larger kappa down by decades), which reaches a minimum far more
+        reliably from there and defines which minimum the run starts from.
+        """
         p, net = self.p, self.net
         t0 = time.perf_counter()
         self.model = m = net.model()
+        opts = dict(kappa_continuation=True) if (cold and p.method == "newton"
+                                                  and p.kappa > 0) else {}
         res = self._relax(m, net.x.ravel(), ftol=p.ftol, method=p.method,
-                          preconditioner=p.preconditioner, state=self.solver_state)
+                          preconditioner=p.preconditioner, state=self.solver_state, **opts)
+        if not res.success and not opts and p.method == "newton" and p.kappa > 0:
+            # a hard rearrangement: retry once from the same start by kappa continuation
+            res2 = self._relax(m, net.x.ravel(), ftol=p.ftol, method=p.method,
+                               preconditioner=p.preconditioner, kappa_continuation=True)
+            if res2.success or res2.fmax < res.fmax:
+                res2.method_used = f"{res2.method_used}+retry"
+                res = res2
         self.solver_state = getattr(res, "state", None)
         dt = time.perf_counter() - t0
         self.timings["relax"] += dt
@@ -319,7 +333,7 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
         r = _Runner(p, net, np.random.default_rng(ev_ss))
         row = r.topology_row()
         row.update(severed=-1, n_pruned=0, dt=0.0, log_alpha_total=np.nan)
-        row.update(r.relax())
+        row.update(r.relax(cold=True))
         rows.append(row)
         pruned.append(np.zeros(0, np.int64))
         if run_file is not None:
