@@ -1,0 +1,48 @@
+"""Fast smoke versions of the validation scripts: they run, and their outputs have the
+expected columns and finite values (the real runs are done on purpose, see docs)."""
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "validation"))
+
+
+def test_phase_boundary_smoke(tmp_path):
+    import phase_boundary
+
+    assert phase_boundary.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "phase_boundary_summary.csv")))
+    assert {"W", "kappa", "z", "estimator", "gamma_c", "sem", "n"} <= set(rows[0])
+    est = {r["estimator"] for r in rows}
+    assert {"peak_dGamma", "crossover", "K_departure", "onset"} <= est
+    # with bending, every estimator finds a finite transition strain at the denser network
+    dense = [r for r in rows if float(r["kappa"]) > 0 and float(r["z"]) > 3.8]
+    assert dense and all(np.isfinite(float(r["gamma_c"])) for r in dense)
+    assert all(0 < float(r["gamma_c"]) < 2 for r in dense)
+    js = json.load(open(tmp_path / "phase_boundary.json"))
+    assert "z_c" in js and (tmp_path / "phase_boundary.png").stat().st_size > 1000
+
+
+def test_severing_vs_boundary_smoke(tmp_path):
+    import severing_vs_boundary
+
+    assert severing_vs_boundary.main(["--smoke", "--out", str(tmp_path)]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "severing_vs_boundary.csv")))
+    assert {"gamma", "kappa", "c", "stress_drop", "crossover", "peak_nonaffinity",
+            "z_c_boundary", "unconverged_events"} <= set(rows[0])
+    for r in rows:
+        assert np.isfinite(float(r["crossover"])) and 2.5 < float(r["crossover"]) < 4.5
+    assert (tmp_path / "severing_vs_boundary.png").stat().st_size > 1000
+
+
+def test_paper_figures_smoke(tmp_path):
+    import paper_figures
+
+    assert paper_figures.main(["--smoke", "--out", str(tmp_path)]) == 0
+    for f in ("fig3.png", "fig4.png", "fig5.png"):
+        assert (tmp_path / f).stat().st_size > 5000

@@ -1,0 +1,194 @@
+"""The paper's Figures 3, 4 and 5 reproduced as ensembles (mean +- standard error).
+
+* fig3.png -- gamma = 0.2, kappa = 1e-5, c = -50, 0, +50: (a) sigma and z against t,
+  (b) sigma and H_bend/H_total against z, z decreasing to the right, with the z_c line;
+* fig4.png -- c = 0: sigma and H_bend/H_total against z for gamma = 0.05, 0.1, 0.2, 0.3 at
+  kappa = 1e-4 (left) and 1e-5 (right);
+* fig5.png -- sigma and the nonaffinity Gamma against z for the same strains at c = -50 (left)
+  and c = +50 (right), kappa = 1e-5.
+
+The runs are shared with severing_vs_boundary.py (same directory, never repeated).
+
+    python validation/paper_figures.py            # default: W = 32, 3 seeds per curve
+    python validation/paper_figures.py --smoke    # seconds, for the tests
+    python validation/paper_figures.py --scale 4  # 4x the seeds, W = 64
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from severing_ensembles import ensure, transition_z  # noqa: E402
+
+from quasistatic.sweep import bin_realizations  # noqa: E402
+from quasistatic.transition import mean_sem  # noqa: E402
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def binned(tables, axis, edges, q):
+    b = bin_realizations(tables, edges, quantities=(q,), axis=axis)[q]
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    ok = b["n"] > 0
+    return centres[ok], b["mean"][ok], np.nan_to_num(b["sem"][ok])
+
+
+def band(ax, x, m, s, **kw):
+    line, = ax.plot(x, m, **kw)
+    ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.25, lw=0)
+
+
+def z_c_line(boundary, W, kappa, gamma, fallback):
+    k = f"W={W},kappa={kappa:g},crossover"
+    v = boundary.get(k, {}).get(str(gamma), math.nan)
+    return (v, "incremental shear") if np.isfinite(v) else (fallback, "c = 0 severing")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--W", type=int, default=32)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply seeds; >= 4: W = 64")
+    ap.add_argument("--gammas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3])
+    ap.add_argument("--z0", type=float, default=3.9)
+    ap.add_argument("--z-min", type=float, default=2.6)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--boundary", default="validation/out/phase_boundary.json")
+    ap.add_argument("--out", default="validation/out")
+    ap.add_argument("--runs", default=None)
+    ap.add_argument("--smoke", action="store_true")
+    a = ap.parse_args(argv)
+    W = a.W if a.scale < 4 else max(a.W, 64)
+    seeds = max(1, int(round(a.seeds * a.scale)))
+    gammas, kappas, fig3_gamma, fig3_kappa = a.gammas, [1e-4, 1e-5], 0.2, 1e-5
+    if a.smoke:
+        W, seeds, gammas, kappas, fig3_kappa = 8, 1, [0.2], [1e-4], 1e-4
+        a.z0, a.z_min = 4.2, 3.0
+    runs = a.runs or os.path.join(a.out, "severing_runs")
+    os.makedirs(a.out, exist_ok=True)
+    t0 = time.perf_counter()
+    opts = dict(z0=a.z0, z_min=a.z_min, on_fail="flag", record_dz=0.01)
+    c0 = ensure(dict(W=W, gamma=gammas, kappa=kappas, c=[0.0]), seeds, opts, out=runs,
+                workers=a.workers)
+    fb = ensure(dict(W=W, gamma=gammas, kappa=[fig3_kappa], c=[-50.0, 50.0]), seeds,
+                {k: v for k, v in opts.items() if k != "record_dz"}, out=runs, workers=a.workers)
+    allruns = {**c0, **fb}
+    boundary = {}
+    if os.path.exists(a.boundary):
+        with open(a.boundary) as f:
+            boundary = json.load(f).get("z_c", {})
+    zedges = np.linspace(a.z_min, a.z0, 40)
+    plt = _plt()
+    files = []
+
+    # ---- figure 3
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    tmax = 0
+    g3 = fig3_gamma if fig3_gamma in gammas else gammas[0]
+    for c in (-50.0, 0.0, 50.0):
+        tabs = allruns.get((W, g3, fig3_kappa, c), [])
+        if not tabs:
+            continue
+        tmax = max(tmax, max(float(t["t"][-1]) for t in tabs if np.isfinite(t["t"][-1])))
+    tedges = np.linspace(0, tmax if tmax > 0 else 1, 40)
+    for c in (-50.0, 0.0, 50.0):
+        tabs = allruns.get((W, g3, fig3_kappa, c), [])
+        if not tabs:
+            continue
+        lab = f"c = {c:g} ({len(tabs)} runs)"
+        band(ax[0, 0], *binned(tabs, "t", tedges, "sigma_xy"), label=lab)
+        allrows = [dict(zip(("t", "z", "relaxed"), (t["t"], t["z"], np.ones(len(t), int))))
+                   for t in tabs]
+        zt = [np.rec.fromarrays([r["t"], r["z"], r["relaxed"]], names="t,z,relaxed")
+              for r in allrows]
+        band(ax[1, 0], *binned(zt, "t", tedges, "z"), label=lab)
+        band(ax[0, 1], *binned(tabs, "z", zedges, "sigma_xy"), label=lab)
+        band(ax[1, 1], *binned(tabs, "z", zedges, "bend_fraction"), label=lab)
+    zc0 = mean_sem([transition_z(t)["crossover"]
+                    for t in allruns.get((W, g3, fig3_kappa, 0.0), [])])[0]
+    zc, src = z_c_line(boundary, W, fig3_kappa, g3, zc0)
+    for a_ in (ax[0, 1], ax[1, 1]):
+        a_.axvline(zc, color="k", lw=2, label=f"z_c from {src}")
+        a_.invert_xaxis()
+        a_.set_xlabel("z")
+    ax[0, 0].set_ylabel(r"$\sigma_{xy}$")
+    ax[1, 0].set_ylabel("z")
+    ax[1, 0].set_xlabel(r"$t\ [1/\alpha_0]$")
+    ax[0, 1].set_ylabel(r"$\sigma_{xy}$")
+    ax[1, 1].set_ylabel(r"$H_b/H_t$")
+    for a_ in (ax[0, 0], ax[0, 1]):
+        a_.set_yscale("log")
+    ax[0, 0].legend(fontsize="x-small")
+    ax[0, 1].legend(fontsize="x-small")
+    fig.suptitle(f"Fig. 3: W={W}, gamma={g3}, kappa={fig3_kappa:g}")
+    fig.tight_layout()
+    files.append(os.path.join(a.out, "fig3.png"))
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    # ---- figure 4
+    fig, ax = plt.subplots(2, len(kappas), figsize=(5 * len(kappas), 7), squeeze=False)
+    for j, kappa in enumerate(kappas):
+        for g in gammas:
+            tabs = allruns.get((W, g, kappa, 0.0), [])
+            if not tabs:
+                continue
+            band(ax[0, j], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
+            band(ax[1, j], *binned(tabs, "z", zedges, "bend_fraction"), label=f"gamma={g}")
+        ax[0, j].set_yscale("log")
+        ax[0, j].set_title(f"c = 0, kappa = {kappa:g}")
+        ax[1, j].set_xlabel("z")
+        ax[0, j].set_ylabel(r"$\sigma_{xy}$")
+        ax[1, j].set_ylabel(r"$H_b/H_t$")
+        for a_ in ax[:, j]:
+            a_.invert_xaxis()
+        ax[0, j].legend(fontsize="x-small")
+    fig.tight_layout()
+    files.append(os.path.join(a.out, "fig4.png"))
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    # ---- figure 5
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    for j, c in enumerate((-50.0, 50.0)):
+        for g in gammas:
+            tabs = allruns.get((W, g, fig3_kappa, c), [])
+            if not tabs:
+                continue
+            band(ax[0, j], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
+            band(ax[1, j], *binned(tabs, "z", zedges, "nonaffinity"), label=f"gamma={g}")
+        ax[0, j].set_title(f"c = {c:g}, kappa = {fig3_kappa:g}")
+        ax[0, j].set_yscale("log")
+        ax[1, j].set_yscale("log")
+        ax[1, j].set_xlabel("z")
+        ax[0, j].set_ylabel(r"$\sigma_{xy}$")
+        ax[1, j].set_ylabel(r"$\Gamma$")
+        for a_ in ax[:, j]:
+            a_.invert_xaxis()
+        ax[0, j].legend(fontsize="x-small")
+    fig.tight_layout()
+    files.append(os.path.join(a.out, "fig5.png"))
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+    for f in files:
+        print(f"wrote {f}")
+    print(f"total {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

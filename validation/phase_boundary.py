@@ -1,0 +1,198 @@
+"""The incremental-shear phase boundary gamma_c(z) and its inverse z_c(gamma).
+
+For every (W, kappa, z, seed) a network is built at connectivity z and sheared quasi-statically
+(log-spaced strains, refined where K changes fast).  Estimators of gamma_c per sample:
+
+* kappa > 0: ``peak_dGamma`` (peak of the differential nonaffinity), ``crossover`` (first
+  strain where H_bend/H_total falls below 1/2), ``K_departure`` (first strain where K exceeds
+  twice its small-strain bending plateau);
+* kappa = 0: ``onset`` (smallest strain with sigma_xy > 1e-9 mu/l0, by bisection in log gamma).
+
+Means and standard errors over seeds, per W (finite-size effects show as a W dependence), are
+written to ``OUT/phase_boundary.csv`` (per sample), ``OUT/phase_boundary_summary.csv``,
+``OUT/phase_boundary.json`` (also z_c(gamma) by inverse interpolation of the mean curve) and
+``OUT/phase_boundary.png``.
+
+    python validation/phase_boundary.py              # default scale (see --help)
+    python validation/phase_boundary.py --smoke      # seconds: W=8, two z, one seed
+    python validation/phase_boundary.py --scale 4    # 4x the seeds, adds W=128
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+import quasistatic as qs
+from quasistatic.shear import shear, strain_schedule
+from quasistatic.transition import (departure, first_crossing, mean_sem, onset_by_bisection,
+                                    peak_location)
+
+ESTIMATORS_K = ("peak_dGamma", "crossover", "K_departure")
+GAMMAS_OF_INTEREST = (0.05, 0.1, 0.2, 0.3)
+
+
+def sample(job):
+    W, kappa, z, seed, gmin, gmax, spd = job
+    t0 = time.perf_counter()
+    net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed)
+    out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed)
+    if kappa > 0:
+        res = shear(net, strain_schedule(gmin, gmax, spd), refine=True, refine_factor=2.0,
+                    max_refine=2, on_fail="flag")
+        r = res.records
+        out["peak_dGamma"] = peak_location(r["gamma"], r["diff_nonaffinity"], log=True)
+        out["crossover"] = first_crossing(r["gamma"], r["bend_fraction"], 0.5, log=True)
+        out["K_departure"] = departure(r["gamma"], r["K"], factor=2.0, n_plateau=3)
+        out["n_steps"] = len(r)
+        out["all_converged"] = bool(np.all(r["converged"] == 1))
+    else:
+        cache = {}
+
+        def stress(g):
+            # warm start from the nearest strain already relaxed below g
+            below = [k for k in cache if k <= g]
+            n = net.copy()
+            if below:
+                k0 = max(below)
+                n.x, n.gamma = cache[k0].copy(), k0
+            n.set_gamma(g, affine=True)
+            m = n.model()
+            rr = qs.relax(m, n.x.ravel(), ftol=1e-11)
+            cache[g] = rr.x.reshape(-1, 2)
+            return qs.stress_tensor(m, rr.x)[0, 1]
+
+        out["onset"] = onset_by_bisection(stress, gmin, gmax, threshold=1e-9, rtol=2e-3)
+        out["n_steps"] = len(cache)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def summarize(rows):
+    keys = sorted({(r["W"], r["kappa"], r["z_target"]) for r in rows})
+    summary = []
+    for W, kappa, z in keys:
+        sel = [r for r in rows if (r["W"], r["kappa"], r["z_target"]) == (W, kappa, z)]
+        ests = ESTIMATORS_K if kappa > 0 else ("onset",)
+        for e in ests:
+            m, s, n = mean_sem([r.get(e, math.nan) for r in sel])
+            summary.append(dict(W=W, kappa=kappa, z=float(np.mean([r["z"] for r in sel])),
+                                z_target=z, estimator=e, gamma_c=m, sem=s, n=n,
+                                n_samples=len(sel)))
+    return summary
+
+
+def invert(summary, gammas=GAMMAS_OF_INTEREST):
+    """z_c(gamma) by linear interpolation of the mean gamma_c(z) (decreasing in z)."""
+    out = {}
+    for W, kappa, e in sorted({(s["W"], s["kappa"], s["estimator"]) for s in summary}):
+        pts = sorted((s["z"], s["gamma_c"]) for s in summary
+                     if (s["W"], s["kappa"], s["estimator"]) == (W, kappa, e)
+                     and np.isfinite(s["gamma_c"]))
+        zc = {}
+        for g in gammas:
+            val = math.nan
+            for (z1, g1), (z2, g2) in zip(pts, pts[1:]):
+                if (g1 - g) * (g2 - g) <= 0 and g1 != g2:
+                    val = z1 + (g - g1) * (z2 - z1) / (g2 - g1)
+                    break
+            zc[str(g)] = val
+        out[f"W={W},kappa={kappa:g},{e}"] = zc
+    return out
+
+
+def plot(summary, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for W, kappa, e in sorted({(s["W"], s["kappa"], s["estimator"]) for s in summary}):
+        pts = [s for s in summary if (s["W"], s["kappa"], s["estimator"]) == (W, kappa, e)]
+        z = [s["z"] for s in pts]
+        g = [s["gamma_c"] for s in pts]
+        err = [0 if not np.isfinite(s["sem"]) else s["sem"] for s in pts]
+        ax.errorbar(z, g, yerr=err, marker="o", ms=3, capsize=2,
+                    label=f"W={W} kappa={kappa:g} {e}")
+    ax.set_xlabel("z")
+    ax.set_ylabel(r"$\gamma_c$")
+    ax.set_yscale("log")
+    ax.legend(fontsize="x-small")
+    ax.set_title("incremental-shear phase boundary")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--z", type=float, nargs="+",
+                    default=[2.8, 3.0, 3.2, 3.4, 3.6, 3.8, 3.9])
+    ap.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1e-6, 1e-5])
+    ap.add_argument("--seeds", type=int, default=3, help="realizations per point (default 3)")
+    ap.add_argument("--scale", type=float, default=1.0,
+                    help="multiply the seeds; >= 4 also adds W=128")
+    ap.add_argument("--gamma-min", type=float, default=1e-3)
+    ap.add_argument("--gamma-max", type=float, default=2.0)
+    ap.add_argument("--steps-per-decade", type=int, default=8)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default="validation/out")
+    ap.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    a = ap.parse_args(argv)
+    if a.smoke:
+        a.W, a.z, a.kappa, a.seeds, a.steps_per_decade = [8], [3.4, 3.9], [0.0, 1e-5], 1, 4
+        a.gamma_min = 1e-2
+    seeds = max(1, int(round(a.seeds * a.scale)))
+    Ws = list(a.W) + ([128] if a.scale >= 4 and 128 not in a.W else [])
+    os.makedirs(a.out, exist_ok=True)
+    jobs = [(W, k, z, s, a.gamma_min, a.gamma_max, a.steps_per_decade)
+            for W in Ws for k in a.kappa for z in a.z for s in range(seeds)]
+    t0 = time.perf_counter()
+    rows = []
+    if a.workers > 1:
+        with ProcessPoolExecutor(a.workers) as ex:
+            for r in ex.map(sample, jobs):
+                rows.append(r)
+                print(f"W={r['W']} kappa={r['kappa']:g} z={r['z']:.3f} seed={r['seed']}: "
+                      + " ".join(f"{e}={r[e]:.4g}" for e in ESTIMATORS_K + ("onset",) if e in r)
+                      + f"  ({r['seconds']:.1f} s)", flush=True)
+    else:
+        for j in jobs:
+            rows.append(sample(j))
+    summary = summarize(rows)
+    fields = sorted({k for r in rows for k in r})
+    with open(os.path.join(a.out, "phase_boundary.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    with open(os.path.join(a.out, "phase_boundary_summary.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(summary[0]))
+        w.writeheader()
+        w.writerows(summary)
+    zc = invert(summary)
+    with open(os.path.join(a.out, "phase_boundary.json"), "w") as f:
+        json.dump(dict(summary=summary, z_c=zc, seconds=time.perf_counter() - t0,
+                       args=vars(a)), f, indent=1, default=float)
+    plot(summary, os.path.join(a.out, "phase_boundary.png"))
+    print(f"\n{'W':>4} {'kappa':>7} {'z':>6} {'estimator':>12} {'gamma_c':>9} {'sem':>8} n")
+    for s in summary:
+        print(f"{s['W']:>4} {s['kappa']:>7.0e} {s['z']:6.3f} {s['estimator']:>12} "
+              f"{s['gamma_c']:9.4f} {s['sem']:8.4f} {s['n']}")
+    print("\nz_c(gamma):")
+    for k, v in zc.items():
+        print(f"  {k}: " + "  ".join(f"gamma={g}: {z:.3f}" for g, z in v.items()))
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
