@@ -266,3 +266,33 @@ def test_fire_agrees_with_newton_near_minimum_in_sweep(kappa, gamma):
     rn2 = relax(m, start)
     assert rf.success and rn2.success
     assert rf.energy == pytest.approx(rn2.energy, rel=1e-10)
+
+
+# ------------------------------------------------------------------------- geodesic LM
+def _hinge(angle=0.8, kappa=1e-4):
+    """Two unit bonds bent by ``angle``: relaxing is a rotation, a curved valley."""
+    m = EnergyModel(3, np.array([[0, 1], [1, 2]]), np.zeros((2, 2), int), np.ones(2),
+                    np.array([[0, 1, 2]]), np.zeros((1, 2, 2), int), np.zeros(1), np.ones(1),
+                    Box(10.0, 10.0, 0.0), 1.0, kappa)
+    x = np.array([[3.0, 5.0], [4.0, 5.0], [4.0 + np.cos(angle), 5.0 + np.sin(angle)]])
+    return m, x.ravel()
+
+
+def test_geodesic_acceleration_cuts_steps_on_curved_valley():
+    m, x0 = _hinge()
+    rg = relax(m, x0, step="geodesic")
+    rn = relax(m, x0, step="geodesic", geo_options=dict(accel=False))
+    rt = relax(m, x0, step="trust")
+    for r in (rg, rn, rt):
+        assert r.success, r.message
+        assert r.energy < 1e-15
+    assert rg.nit < rn.nit and rg.nit < rt.nit
+
+
+def test_geodesic_and_trust_reach_same_minimum_from_near_start(relaxed):
+    net, m, x0, res = relaxed
+    start = res.x + 1e-3 * np.random.default_rng(7).standard_normal(m.n_dof) * m.free
+    rg = relax(m, start, step="geodesic")
+    rt = relax(m, start, step="trust")
+    assert rg.success and rt.success
+    assert rg.energy == pytest.approx(rt.energy, rel=1e-10)

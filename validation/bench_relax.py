@@ -28,7 +28,7 @@ def cold(net, **kw):
     return r, time.perf_counter() - t
 
 
-def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print):
+def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, steps=("geodesic",)):
     rows = []
     for e in range(n):
         act = np.flatnonzero(net.active)
@@ -36,10 +36,18 @@ def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print):
         net.active[b] = False
         net.prune()
         m = net.model()
+        # every step kind from the same start (the first kind's path is followed)
+        extra = {}
+        for k in steps[1:]:
+            t = time.perf_counter()
+            rk = relax(m, x, state=state, step=k)
+            extra[f"t_{k}"] = time.perf_counter() - t
+            extra[f"nit_{k}"] = rk.nit
+            extra[f"ok_{k}"] = bool(rk.success)
         t = time.perf_counter()
-        r = relax(m, x, state=state)
+        r = relax(m, x, state=state, step=steps[0])
         dt = time.perf_counter() - t
-        row = dict(event=e, t=dt, nit=r.nit, cg=r.cg_iters, setups=r.n_setups,
+        row = dict(event=e, t=dt, **extra, nit=r.nit, cg=r.cg_iters, setups=r.n_setups,
                    success=bool(r.success), method=r.method_used, energy=r.energy,
                    fire_fallback_iters=r.fire_iters,
                    t_assembly=r.time["assembly"], t_setup=r.time["setup"],
@@ -68,6 +76,9 @@ def main(argv=None):
     ap.add_argument("--fire-maxiter", type=int, default=40000)
     ap.add_argument("--plain-cold", action="store_true", help="also time cold start without continuation")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--steps", nargs="+", default=["geodesic", "trust"],
+                    help="Newton step kinds; the first one's path is followed, the others "
+                         "are timed from the same starts")
     a = ap.parse_args(argv)
     goals = {64: 0.1, 128: 0.5}
     summary = {}
@@ -84,7 +95,8 @@ def main(argv=None):
                   f"E={r2.energy:.10e}", flush=True)
         net.x = r.x.reshape(-1, 2)
         rng = np.random.default_rng(a.seed + 100)
-        rows, _, _ = events(net, r.x, r.state, a.events, rng, a.fire_events, a.fire_maxiter)
+        rows, _, _ = events(net, r.x, r.state, a.events, rng, a.fire_events, a.fire_maxiter,
+                            steps=a.steps)
         t = np.array([row["t"] for row in rows])
         nit = np.array([row["nit"] for row in rows])
         ok = np.mean([row["success"] for row in rows])
@@ -95,6 +107,12 @@ def main(argv=None):
         if W in goals:
             line += f"; goal {goals[W]} s -> ratio median/goal = {med / goals[W]:.2f}"
         print(line)
+        for k in a.steps[1:]:
+            tk = np.array([row[f"t_{k}"] for row in rows])
+            nk = np.array([row[f"nit_{k}"] for row in rows])
+            print(f"W={W}: step={k} from the same starts: median {np.median(tk):.3f} s, mean "
+                  f"{tk.mean():.3f} s; its median {np.median(nk):.0f} mean {nk.mean():.1f}; "
+                  f"success {np.mean([row[f'ok_{k}'] for row in rows]):.0%}")
         fr = [row for row in rows if "t_fire2" in row]
         if fr:
             sp_ = [row["t_fire2"] / row["t"] for row in fr]

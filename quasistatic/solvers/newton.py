@@ -32,6 +32,7 @@ import scipy.sparse as sp
 from . import precond as pc
 from .assembly import HessianAssembler, add_diag, inf_norm
 from .fire import _cap, fire
+from .geodesic import lm_geodesic
 from .minimum import check_minimum as _check_minimum, curvature_shift, reduced_dofs
 from .result import MESSAGES, RelaxResult, SolverState, Status
 
@@ -127,7 +128,8 @@ def prepare_state(model, state: SolverState | None, *, max_pad_fraction=0.1):
 def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", state=None,
            callback=None, check_minimum=True, maxstep=0.3, curvature_tol=1e-10,
            eta_max=0.5, cg_maxiter=None, fire_fallback=True, stall_steps=10,
-           fire_steps=5000, max_fallbacks=5, delta0=np.inf, verbose=False, refactor="auto", n_chord=3, _E0g0=None):
+           fire_steps=5000, max_fallbacks=5, delta0=np.inf, verbose=False, refactor="auto", n_chord=3,
+           step="geodesic", geo_options=None, _E0g0=None):
     """Trust-region Newton-PCG minimisation of ``model`` from ``x0`` (see module doc).
 
     Parameters
@@ -154,7 +156,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         state.precond = None
     stats = state.stats
     counts = dict(nit=0, cg=0, setups=0, nfev=0, fire=0, fallbacks=0, negcurv=0, reject=0,
-                  chord=0)
+                  chord=0, geo=0, lm_nit=0)
     used_fire = False
 
     def fmax_of(g):
@@ -208,7 +210,22 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         stats["t_setup"] = T.add("setup", t0)
         return P, exact
 
-    while True:
+    if (step == "geodesic" and kind == "factor" and fm >= ftol and np.isfinite(E)
+            and np.all(np.isfinite(g)) and len(dofs)):
+        # Levenberg-Marquardt with geodesic acceleration; the trust-region loop below
+        # then certifies the minimum (or takes over if this phase stalls)
+        x, E, g, lm_info = lm_geodesic(model, x, E, g, state=state, asm=asm, dofs=dofs,
+                                       ftol=ftol, maxiter=maxiter, counts=counts, timer=T,
+                                       maxstep=maxstep, verbose=verbose,
+                                       callback=(None if callback is None else
+                                                 lambda d: callback(RelaxResult(**d))),
+                                       **(geo_options or {}))
+        fm = fmax_of(g)
+        counts["lm_nit"] = counts["nit"]
+        need_setup = True
+        if lm_info["reason"] == "callback":
+            status = Status.CALLBACK
+    while status is None:
         if not (np.isfinite(E) and np.all(np.isfinite(g))):
             status, where = Status.NONFINITE, f"energy/gradient at Newton iteration {counts['nit']}"
             break

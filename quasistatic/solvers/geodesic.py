@@ -1,0 +1,299 @@
+r"""Levenberg-Marquardt steps with geodesic acceleration (Transtrum & Sethna, arXiv:1201.5885).
+
+The energy is a nonlinear least-squares sum (bond stretches, bending angles).  Along the
+floppy, bending-held mechanisms of a diluted network a straight step ``p`` changes the
+bond lengths at second order (``|p|^2``), so a quadratic model is only valid for
+``|p| < ~sqrt(kappa)`` and a trust region collapses.  Geodesic acceleration follows the
+curved valley instead: with the second directional derivative of the gradient along
+``p`` by one finite difference,
+
+    T[p, p] ~ 2/h^2 (g(x + h p) - g(x) - h A p),
+
+the acceleration ``a = -(B + lambda I)^-1 T[p, p]`` (the *same* damped operator as the
+step, one more solve) and the step ``p + a/2`` stays on the valley to second order.  A
+step is accepted when ``2 |a| / |p| <= alpha`` (Euclidean, i.e. in displacements, the
+norm of the geometric curvature) and the term-by-term energy change is negative.
+
+The damped operator is ``B + lambda I`` with ``B`` the exact reduced Hessian when its
+factor is positive definite, else its PSD part (compressed-bond geometric and
+second-order bending terms dropped, ~ J^T J + tension terms).  Linear solves are PCG with
+a SuperLU factor of ``B_f + lambda_f I`` from an earlier iteration (or event) as the
+preconditioner; the factor is renewed when PCG needs more than ``cg_refactor``
+iterations, and is used directly (no CG) when fresh.
+
+This is a *phase*: it stops at ``max|f| < ftol`` (or when it stalls) and hands the point
+to the trust-region Newton loop, which certifies the minimum (inertia), follows negative
+curvature if any, and has the FIRE fallback.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import precond as pc
+from .assembly import add_diag
+from ..energy import turning_angle
+
+
+def _pcg(matvec, b, msolve, tol, maxiter):
+    """Plain PCG for SPD ``matvec``; stops at ``sqrt(r.M^-1 r) <= tol * initial``.
+
+    Returns ``x, iters, ok`` (ok False on breakdown / non-positive curvature / maxiter).
+    """
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = msolve(r)
+    d = z.copy()
+    rz = float(r @ z)
+    if not np.isfinite(rz) or rz <= 0.0:
+        return x, 0, False
+    stop = tol * np.sqrt(rz)
+    for j in range(1, maxiter + 1):
+        Ad = matvec(d)
+        dAd = float(d @ Ad)
+        if not np.isfinite(dAd) or dAd <= 0.0:
+            return x, j, False
+        al = rz / dAd
+        x += al * d
+        r -= al * Ad
+        z = msolve(r)
+        rz_new = float(r @ z)
+        if np.sqrt(max(rz_new, 0.0)) <= stop:
+            return x, j, True
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+    return x, maxiter, False
+
+
+def _residual_parts(model, x):
+    """Least-squares residuals r_b = sqrt(mu/l0)(l - l0), r_t = sqrt(kb) (phi - phi0)."""
+    d = model.bond_vectors(x)
+    l = np.sqrt(np.einsum("ij,ij->i", d, d))
+    rb = np.sqrt(model.mu / model.l0) * (l - model.l0)
+    if len(model.triplets):
+        e1, e2 = model.triplet_vectors(x)
+        dphi = turning_angle(e1, e2) - model.phi0
+        dphi = (dphi + np.pi) % (2.0 * np.pi) - np.pi
+        rt = np.sqrt(model.kb) * dphi
+    else:
+        rt = np.zeros(0)
+    return rb, rt
+
+
+def residual_jtw(model, x, wb, wt):
+    """``J^T w`` for residual weights ``(wb, wt)``: the gradient of ``sum w_i r_i``."""
+    d = model.bond_vectors(x)
+    l = np.sqrt(np.einsum("ij,ij->i", d, d))
+    gb = (wb * np.sqrt(model.mu / model.l0) / l)[:, None] * d  # d r_b / d(d)
+    out = np.zeros(model.n_dof)
+    b = np.asarray(model.bonds)
+    for k in range(2):
+        out += np.bincount(2 * b[:, 1] + k, weights=gb[:, k], minlength=model.n_dof)
+        out -= np.bincount(2 * b[:, 0] + k, weights=gb[:, k], minlength=model.n_dof)
+    if len(model.triplets):
+        e1, e2 = model.triplet_vectors(x)
+        w = wt * np.sqrt(model.kb)
+        a1 = (w / np.einsum("ij,ij->i", e1, e1))[:, None] * np.stack([-e1[:, 1], e1[:, 0]], 1)
+        a2 = (w / np.einsum("ij,ij->i", e2, e2))[:, None] * np.stack([-e2[:, 1], e2[:, 0]], 1)
+        # dphi/de1 = -a(e1), dphi/de2 = a(e2); e1 = xj - xi, e2 = xk - xj
+        t = np.asarray(model.triplets)
+        for k in range(2):
+            out += np.bincount(2 * t[:, 0] + k, weights=a1[:, k], minlength=model.n_dof)
+            out -= np.bincount(2 * t[:, 1] + k, weights=a1[:, k] + a2[:, k], minlength=model.n_dof)
+            out += np.bincount(2 * t[:, 2] + k, weights=a2[:, k], minlength=model.n_dof)
+    return out
+
+
+def residual_accel(model, x, step, h):
+    """``J^T r''[p, p]`` by a central second difference of the residuals along ``step``."""
+    rb0, rt0 = _residual_parts(model, x)
+    rbp, rtp = _residual_parts(model, x + h * step)
+    rbm, rtm = _residual_parts(model, x - h * step)
+    wb = (rbp - 2.0 * rb0 + rbm) / (h * h)
+    wt = (rtp - 2.0 * rt0 + rtm) / (h * h)
+    return residual_jtw(model, x, wb, wt)
+
+
+def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, timer,
+                alpha=0.75, h=0.1, probe=1e-3, lam0=1e-3, lam_min=1e-12, lam_max=1e4,
+                lam_up=4.0, lam_down=0.3, cg_refactor=12, cg_tol=1e-3, maxstep=0.3,
+                max_reject=12, shrink_min=0.05, accel=True, form="residual", callback=None, verbose=False, curvature_tol=1e-10):
+    """Run LM + geodesic acceleration from ``x`` until ``max|f| < ftol``; see module doc.
+
+    Returns ``x, E, g, info`` with info = dict(reason in {'ftol', 'maxiter', 'stalled',
+    'nonfinite'}).  ``counts`` (nit, cg, setups, nfev, reject, geo) and ``timer`` are
+    updated in place; the last factor is left in ``state.precond`` (``exact=False``).
+    """
+    free = np.asarray(model.free, bool)
+    stats = state.stats
+    lam = float(stats.get("lm_lambda", lam0))
+    lam = min(max(lam, lam_min), lam_max)
+    F = state.precond if isinstance(state.precond, pc.Factor) else None
+    F_lam = stats.get("lm_factor_lambda", None) if F is not None else None
+    use_psd = False
+    n_rej = 0
+    E_noise = lambda E: 1e-13 * (abs(E) + 1e-300)  # noqa: E731
+
+    def fmax_of(gg):
+        return float(np.max(np.abs(gg[free]))) if free.any() else 0.0
+
+    fm = fmax_of(g)
+    reason = "ftol"
+    es0 = eb0 = None
+    need_refactor = False
+    while fm >= ftol:
+        if counts["nit"] >= maxiter:
+            reason = "maxiter"
+            break
+        counts["nit"] += 1
+        t0 = time.perf_counter()
+        A = asm(model, x)
+        B = asm(model, x, psd=True) if use_psd else A
+        timer.add("assembly", t0)
+        if not np.all(np.isfinite(A.data)):
+            reason = "nonfinite"
+            break
+        gr = g[dofs]
+
+        def matvec(v):
+            return B @ v + lam * v
+
+        fresh = False
+
+        def refactor():
+            # the exact Hessian first; its PSD part when A + lam I is indefinite
+            nonlocal F, F_lam, B, use_psd, fresh
+            t0 = time.perf_counter()
+            use_psd, B = False, A
+            F = pc.Factor(add_diag(B, lam), order=stats.get("order"))
+            counts["setups"] += 1
+            stats["order"] = F.order
+            if not F.positive_definite:
+                use_psd = True
+                B = asm(model, x, psd=True)
+                F = pc.Factor(add_diag(B, lam), order=stats.get("order"))
+                counts["setups"] += 1
+            timer.add("setup", t0)
+            F_lam, fresh = lam, True
+            F.exact = False
+            state.precond, state.precond_kind = F, "factor"
+            stats["lm_factor_lambda"] = lam
+            return F.positive_definite
+
+        def solve(b):
+            """(B + lam I)^-1 b: direct with a fresh factor, else PCG with the old one."""
+            if fresh:
+                return F.solve(b), True
+            t0 = time.perf_counter()
+            y, it, ok = _pcg(matvec, b, F.solve, cg_tol, cg_refactor)
+            timer.add("solve", t0)
+            counts["cg"] += it
+            nonlocal need_refactor
+            need_refactor = need_refactor or it > cg_refactor // 2
+            return y, ok
+
+        if F is None or F.n != len(dofs) or need_refactor:
+            need_refactor = False
+            if not refactor():
+                lam *= lam_up
+                continue
+        p, ok = solve(-gr)
+        if not ok:
+            if not refactor():
+                lam *= lam_up
+                continue
+            p, ok = solve(-gr)
+        # a node moves at most maxstep: scale the step (a ~ |p|^2 follows)
+        step = np.zeros_like(x)
+        step[dofs] = p
+        pmax = float(np.max(np.hypot(step[0::2], step[1::2])))
+        if not np.isfinite(pmax) or pmax == 0.0:
+            reason = "stalled"
+            break
+        if pmax > maxstep:
+            sc = maxstep / pmax
+            p, step, pmax = p * sc, step * sc, maxstep
+        Ap = A @ p
+        if accel:
+            t0 = time.perf_counter()
+            hh = max(h, probe / pmax)
+            gh = model.gradient(x + hh * step) if form != "residual" else g
+            counts["nfev"] += 1
+            timer.add("eval", t0)
+        ratio, acc = np.inf, None
+        if not accel:
+            acc, ratio = np.zeros_like(p), 0.0
+        elif np.all(np.isfinite(gh)):
+            if form == "residual":
+                # Transtrum-Sethna: a = -(B + lam)^-1 J^T r''[p,p] (residual curvature only)
+                Tpp = residual_accel(model, x, step, hh)[dofs]
+            else:
+                # full-Newton second-order correction: T[p,p] of the gradient
+                Tpp = (2.0 / hh ** 2) * (gh[dofs] - gr - hh * Ap)
+            # the same damped operator as p (a stale factor of another lambda would
+            # amplify the soft modes by 1/lambda_f instead of 1/lambda)
+            acc, _ = solve(-Tpp)
+            ratio = 2.0 * float(np.linalg.norm(acc)) / float(np.linalg.norm(p))
+        shrunk = False
+        if np.isfinite(ratio) and ratio > alpha:
+            # a ~ |p|^2: shorten the step until 2|a|/|p| = alpha/2 instead of a new solve
+            sg = 0.5 * alpha / ratio
+            if sg >= shrink_min:
+                p, Ap, acc, ratio, shrunk = sg * p, sg * Ap, sg * sg * acc, 0.5 * alpha, True
+        accepted = False
+        dE = np.inf
+        if np.isfinite(ratio) and ratio <= alpha:
+            counts["geo"] = counts.get("geo", 0) + 1
+            xt = x.copy()
+            xt[dofs] += p + 0.5 * acc
+            t0 = time.perf_counter()
+            if es0 is None:
+                es0, eb0 = model.energy_terms(x)
+            es1, eb1 = model.energy_terms(xt)
+            counts["nfev"] += 1
+            dE = float(np.sum(es1 - es0) + np.sum(eb1 - eb0))
+            if np.isfinite(dE):
+                Et, gt = model.energy_gradient(xt)
+                counts["nfev"] += 1
+                if dE < -E_noise(E):
+                    accepted = True
+                elif dE <= E_noise(E) and np.all(np.isfinite(gt)) and \
+                        np.linalg.norm(gt[free]) < np.linalg.norm(g[free]):
+                    accepted = True  # below energy resolution: judge by the gradient
+            timer.add("eval", t0)
+        pred = -(float(gr @ p) + 0.5 * float(p @ Ap))
+        if verbose:
+            print(f"lm {counts['nit']:4d} E={E:.12e} fmax={fm:.2e} lam={lam:.2e} fresh={fresh} "
+                  f"psd={use_psd} |p|={pmax:.2e} ratio={ratio:.2e} dE={dE:.2e} "
+                  f"rho={-dE / pred if pred > 0 else np.nan:.3f} acc={accepted}")
+        if accepted:
+            if not (np.isfinite(Et) and np.all(np.isfinite(gt))):
+                reason = "nonfinite"
+                x, E, g = xt, Et, gt
+                break
+            x, E, g = xt, Et, gt
+            es0, eb0 = es1, eb1
+            fm = fmax_of(g)
+            n_rej = 0
+            rho = -dE / pred if pred > 0 else 1.0
+            if shrunk:
+                lam = min(lam * 2.0, lam_max)
+            elif rho > 0.75 and ratio < 0.5 * alpha:
+                lam = max(lam * lam_down, lam_min)
+            if callback is not None:
+                try:
+                    callback(dict(x=x, energy=E, fmax=fm, nit=counts["nit"],
+                                  cg_iters=counts["cg"]))
+                except StopIteration:
+                    reason = "callback"
+                    break
+        else:
+            counts["reject"] += 1
+            n_rej += 1
+            lam = min(lam * lam_up, lam_max)
+            if n_rej >= max_reject or lam >= lam_max:
+                reason = "stalled"
+                break
+    stats["lm_lambda"] = lam
+    return x, E, g, dict(reason=reason)
