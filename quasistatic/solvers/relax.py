@@ -109,6 +109,9 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
     kind = _resolve(model, preconditioner)
     maxiter = 1000 if maxiter is None else maxiter
     if kappa_continuation and fm0 >= ftol and getattr(model, "kappa", 0) > 0:
+        # measured: the geodesic LM phase refactorises too often on cold starts (W = 64
+        # continuation 12 s vs 7 s with the trust-region step); keep the trust region there
+        options.setdefault("step", "trust")
         res = _continuation(model, x0, ftol, kind, maxiter, state, callback,
                             check_minimum, options)
     else:
