@@ -136,9 +136,12 @@ def cmd_shear(args) -> int:
 
 def cmd_plot(args) -> int:
     from .plots import plot_run_file
+    from .sweep import is_sweep_dir, plot_summary
 
     for path in args.files:
-        for f in plot_run_file(path, args.out, z_c=args.z_c):
+        files = (plot_summary(path, args.out) if is_sweep_dir(path)
+                 else plot_run_file(path, args.out, z_c=args.z_c))
+        for f in files:
             print(f"wrote {f}")
     return 0
 
@@ -255,10 +258,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="the paper's panels of severing runs as PNG",
                         description="Plot sigma and z against t, and sigma, H_bend/H_total "
                                     "and the nonaffinity against z (z decreasing to the right).")
-    pl.add_argument("files", nargs="+", help="severing HDF5 files")
+    pl.add_argument("files", nargs="+", help="severing HDF5 files or sweep directories")
     pl.add_argument("--out", default=None, help="figure directory (default <file>_figs)")
     pl.add_argument("--z-c", type=float, default=None, help="draw z_c as a vertical line")
     pl.set_defaults(func=cmd_plot)
+
+    from .sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
 
     i = sub.add_parser("info", help="list the attributes and datasets of an HDF5 file")
     i.add_argument("file")
