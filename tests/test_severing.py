@@ -123,7 +123,9 @@ def test_tension_enhanced_severs_tensed_bonds_and_suppressed_spares_them():
 
 
 def test_c0_sparse_records_equal_every_event_records():
-    base = dict(SMALL, c=0.0, kappa=1e-2)
+    # kappa = 0.1: a stiff enough landscape that both paths end in the same minimum (at
+    # kappa <~ 1e-2 a different path can end in a nearby local minimum; docs/usage.md)
+    base = dict(SMALL, c=0.0, kappa=0.1)
     every = sever(**base)
     sparse = sever(**base, record_every=4)
     a, b = every.records, sparse.records
