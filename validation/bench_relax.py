@@ -7,11 +7,16 @@ Scene: W x W network, z = 3.3, kappa = 1e-5, gamma = 0.2, ftol = 1e-10.
 3. FIRE 2.0 (the package's own) from the same start on the first ``--fire-events`` events.
 
 Prints medians and the ratios to the goals from this one run (no timing asserts).
+Every variant in ``--steps`` after the first is run from the same start with a copy of the
+same warm state; the first one's path is followed.
 Usage: python validation/bench_relax.py --W 64 --events 15 --fire-events 3
+       python validation/bench_relax.py --W 64 --events 10 --fire-events 0 \
+           --steps geodesic geodesic-legacy trust
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -19,6 +24,37 @@ import numpy as np
 
 import quasistatic as q
 from quasistatic.solvers import relax
+
+
+# step variants: name -> relax options.  "NAME:key=val,key=val" adds geo_options overrides
+# (e.g. "geodesic:cg_next=4,lam_down=0.3") for tuning the LM-geodesic policy.
+VARIANTS = {
+    "geodesic": dict(step="geodesic"),
+    "trust": dict(step="trust"),
+    "geodesic-legacy": dict(step="geodesic", geo_options=dict(policy="legacy")),
+}
+
+
+def variant_options(name):
+    base, _, over = name.partition(":")
+    opts = dict(VARIANTS[base])
+    if over:
+        geo = dict(opts.get("geo_options") or {})
+        for kv in over.split(","):
+            k, v = kv.split("=")
+            geo[k] = v if k == "policy" else (v == "True" if v in ("True", "False") else float(v))
+            if k in ("cg_refactor", "cg_next"):
+                geo[k] = int(float(v))
+        opts["geo_options"] = geo
+    return opts
+
+
+def copy_state(state):
+    """A copy a side run can modify without changing the followed path's state (the
+    preconditioner objects are shared: the solvers never modify a factor once built)."""
+    if state is None:
+        return None
+    return dataclasses.replace(state, stats=dict(state.stats))
 
 
 def cold(net, **kw):
@@ -40,15 +76,18 @@ def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, 
         extra = {}
         for k in steps[1:]:
             t = time.perf_counter()
-            rk = relax(m, x, state=state, step=k)
+            rk = relax(m, x, state=copy_state(state), **variant_options(k))
             extra[f"t_{k}"] = time.perf_counter() - t
             extra[f"nit_{k}"] = rk.nit
             extra[f"ok_{k}"] = bool(rk.success)
+            extra[f"setups_{k}"] = rk.n_setups
+            extra[f"cert_{k}"] = (rk.min_check or {}).get("certificate")
         t = time.perf_counter()
-        r = relax(m, x, state=state, step=steps[0])
+        r = relax(m, x, state=state, **variant_options(steps[0]))
         dt = time.perf_counter() - t
         row = dict(event=e, t=dt, **extra, nit=r.nit, cg=r.cg_iters, setups=r.n_setups,
                    success=bool(r.success), method=r.method_used, energy=r.energy,
+                   cert=(r.min_check or {}).get("certificate"),
                    fire_fallback_iters=r.fire_iters,
                    t_assembly=r.time["assembly"], t_setup=r.time["setup"],
                    t_solve=r.time["solve"], t_eval=r.time.get("eval", 0.0),
@@ -107,12 +146,20 @@ def main(argv=None):
         if W in goals:
             line += f"; goal {goals[W]} s -> ratio median/goal = {med / goals[W]:.2f}"
         print(line)
+        su = np.array([row["setups"] for row in rows])
+        print(f"W={W}: step={a.steps[0]} (followed): factorisations median {np.median(su):.0f} "
+              f"mean {su.mean():.1f}; Weyl certificates "
+              f"{sum(row['cert'] == 'weyl' for row in rows)}/{len(rows)}")
         for k in a.steps[1:]:
             tk = np.array([row[f"t_{k}"] for row in rows])
             nk = np.array([row[f"nit_{k}"] for row in rows])
+            sk = np.array([row[f"setups_{k}"] for row in rows])
             print(f"W={W}: step={k} from the same starts: median {np.median(tk):.3f} s, mean "
                   f"{tk.mean():.3f} s; its median {np.median(nk):.0f} mean {nk.mean():.1f}; "
-                  f"success {np.mean([row[f'ok_{k}'] for row in rows]):.0%}")
+                  f"factorisations median {np.median(sk):.0f} mean {sk.mean():.1f}; "
+                  f"success {np.mean([row[f'ok_{k}'] for row in rows]):.0%}; "
+                  f"time ratio {a.steps[0]}/{k}: median of ratios "
+                  f"{np.median(t / tk):.2f}, ratio of medians {med / np.median(tk):.2f}")
         fr = [row for row in rows if "t_fire2" in row]
         if fr:
             sp_ = [row["t_fire2"] / row["t"] for row in fr]

@@ -9,9 +9,10 @@
 
 The runs are shared with severing_vs_boundary.py (same directory, never repeated).
 
-    python validation/paper_figures.py            # default: W = 32, 3 seeds per curve
+    python validation/paper_figures.py            # default: figs 3, 5 at W = 16, fig 4 at
+                                                  # W = 32, 3 seeds per curve
     python validation/paper_figures.py --smoke    # seconds, for the tests
-    python validation/paper_figures.py --scale 4  # 4x the seeds, W = 64
+    python validation/paper_figures.py --scale 2  # 2x the seeds, W = 32 / 64
 """
 from __future__ import annotations
 
@@ -60,9 +61,11 @@ def z_c_line(boundary, W, kappa, gamma, fallback):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--W", type=int, default=32)
+    ap.add_argument("--W", type=int, default=16, help="size of figs 3 and 5 (feedback runs)")
+    ap.add_argument("--W4", type=int, default=32, help="size of fig 4 (c = 0 runs)")
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--scale", type=float, default=1.0, help="multiply seeds; >= 4: W = 64")
+    ap.add_argument("--scale", type=float, default=1.0,
+                    help="multiply seeds; >= 2: W = 32 for figs 3, 5 and W = 64 for fig 4")
     ap.add_argument("--gammas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3])
     ap.add_argument("--z0", type=float, default=3.9)
     ap.add_argument("--z-min", type=float, default=2.6)
@@ -72,18 +75,21 @@ def main(argv=None):
     ap.add_argument("--runs", default=None)
     ap.add_argument("--smoke", action="store_true")
     a = ap.parse_args(argv)
-    W = a.W if a.scale < 4 else max(a.W, 64)
+    W = a.W if a.scale < 2 else max(a.W, 32)
+    W4 = a.W4 if a.scale < 2 else max(a.W4, 64)
     seeds = max(1, int(round(a.seeds * a.scale)))
-    gammas, kappas, fig3_gamma, fig3_kappa = a.gammas, [1e-4, 1e-5], 0.2, 1e-5
+    gammas, kappas, fig3_gamma, fig3_kappa = a.gammas, [1e-5, 1e-4], 0.2, 1e-5
     if a.smoke:
-        W, seeds, gammas, kappas, fig3_kappa = 8, 1, [0.2], [1e-4], 1e-4
+        W, W4, seeds, gammas, kappas, fig3_kappa = 8, 8, 1, [0.2], [1e-4], 1e-4
         a.z0, a.z_min = 4.2, 3.0
     runs = a.runs or os.path.join(a.out, "severing_runs")
     os.makedirs(a.out, exist_ok=True)
     t0 = time.perf_counter()
     opts = dict(z0=a.z0, z_min=a.z_min, on_fail="flag", record_dz=0.01)
-    c0 = ensure(dict(W=W, gamma=gammas, kappa=kappas, c=[0.0]), seeds, opts, out=runs,
-                workers=a.workers)
+    c0 = {}
+    for w in sorted({W, W4}):
+        c0.update(ensure(dict(W=w, gamma=gammas, kappa=kappas, c=[0.0]), seeds, opts, out=runs,
+                         workers=a.workers))
     fb = ensure(dict(W=W, gamma=gammas, kappa=[fig3_kappa], c=[-50.0, 50.0]), seeds,
                 {k: v for k, v in opts.items() if k != "record_dz"}, out=runs, workers=a.workers)
     allruns = {**c0, **fb}
@@ -144,13 +150,13 @@ def main(argv=None):
     fig, ax = plt.subplots(2, len(kappas), figsize=(5 * len(kappas), 7), squeeze=False)
     for j, kappa in enumerate(kappas):
         for g in gammas:
-            tabs = allruns.get((W, g, kappa, 0.0), [])
+            tabs = allruns.get((W4, g, kappa, 0.0), [])
             if not tabs:
                 continue
             band(ax[0, j], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
             band(ax[1, j], *binned(tabs, "z", zedges, "bend_fraction"), label=f"gamma={g}")
         ax[0, j].set_yscale("log")
-        ax[0, j].set_title(f"c = 0, kappa = {kappa:g}")
+        ax[0, j].set_title(f"c = 0, kappa = {kappa:g}, W = {W4}")
         ax[1, j].set_xlabel("z")
         ax[0, j].set_ylabel(r"$\sigma_{xy}$")
         ax[1, j].set_ylabel(r"$H_b/H_t$")

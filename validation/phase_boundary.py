@@ -5,7 +5,7 @@ For every (W, kappa, z, seed) a network is built at connectivity z and sheared q
 
 * kappa > 0: ``peak_dGamma`` (peak of the differential nonaffinity), ``crossover`` (first
   strain where H_bend/H_total falls below 1/2), ``K_departure`` (first strain where K exceeds
-  twice its small-strain bending plateau);
+  ten times its small-strain bending plateau);
 * kappa = 0: ``onset`` (smallest strain with sigma_xy > 1e-9 mu/l0, by bisection in log gamma).
 
 Means and standard errors over seeds, per W (finite-size effects show as a W dependence), are
@@ -15,7 +15,7 @@ written to ``OUT/phase_boundary.csv`` (per sample), ``OUT/phase_boundary_summary
 
     python validation/phase_boundary.py              # default scale (see --help)
     python validation/phase_boundary.py --smoke      # seconds: W=8, two z, one seed
-    python validation/phase_boundary.py --scale 4    # 4x the seeds, adds W=128
+    python validation/phase_boundary.py --scale 2    # 2x the seeds, adds W=64
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def sample(job):
         r = res.records
         out["peak_dGamma"] = peak_location(r["gamma"], r["diff_nonaffinity"], log=True)
         out["crossover"] = first_crossing(r["gamma"], r["bend_fraction"], 0.5, log=True)
-        out["K_departure"] = departure(r["gamma"], r["K"], factor=2.0, n_plateau=3)
+        out["K_departure"] = departure(r["gamma"], r["K"], factor=10.0, n_plateau=3)
         out["n_steps"] = len(r)
         out["all_converged"] = bool(np.all(r["converged"] == 1))
     else:
@@ -134,13 +134,13 @@ def plot(summary, path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--W", type=int, nargs="+", default=[16, 32])
     ap.add_argument("--z", type=float, nargs="+",
                     default=[2.8, 3.0, 3.2, 3.4, 3.6, 3.8, 3.9])
     ap.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1e-6, 1e-5])
     ap.add_argument("--seeds", type=int, default=3, help="realizations per point (default 3)")
     ap.add_argument("--scale", type=float, default=1.0,
-                    help="multiply the seeds; >= 4 also adds W=128")
+                    help="multiply the seeds; >= 2 also adds W=64, >= 8 W=128")
     ap.add_argument("--gamma-min", type=float, default=1e-3)
     ap.add_argument("--gamma-max", type=float, default=2.0)
     ap.add_argument("--steps-per-decade", type=int, default=8)
@@ -152,7 +152,7 @@ def main(argv=None):
         a.W, a.z, a.kappa, a.seeds, a.steps_per_decade = [8], [3.4, 3.9], [0.0, 1e-5], 1, 4
         a.gamma_min = 1e-2
     seeds = max(1, int(round(a.seeds * a.scale)))
-    Ws = list(a.W) + ([128] if a.scale >= 4 and 128 not in a.W else [])
+    Ws = list(a.W) + [w for w, s in ((64, 2), (128, 8)) if a.scale >= s and w not in a.W]
     os.makedirs(a.out, exist_ok=True)
     jobs = [(W, k, z, s, a.gamma_min, a.gamma_max, a.steps_per_decade)
             for W in Ws for k in a.kappa for z in a.z for s in range(seeds)]

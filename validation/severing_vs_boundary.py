@@ -9,9 +9,10 @@
 
 Writes ``OUT/severing_vs_boundary.json``, ``.csv`` and ``.png``.
 
-    python validation/severing_vs_boundary.py            # default: W = 32, 3 seeds
+    python validation/severing_vs_boundary.py            # default: c = 0 at W = 16 and 32,
+                                                         # c = +-50 at W = 16, 3 seeds each
     python validation/severing_vs_boundary.py --smoke    # seconds (W = 8), for the tests
-    python validation/severing_vs_boundary.py --scale 3  # 3x the seeds, W = 32 and 64
+    python validation/severing_vs_boundary.py --scale 2  # 2x seeds, adds W = 64 / W = 32
 """
 from __future__ import annotations
 
@@ -34,12 +35,15 @@ ESTIMATORS = ("stress_drop", "crossover", "peak_nonaffinity")
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--W", type=int, nargs="+", default=[32])
+    ap.add_argument("--W", type=int, nargs="+", default=[16, 32], help="sizes of the c = 0 runs")
+    ap.add_argument("--W-feedback", type=int, nargs="+", default=[16],
+                    help="sizes of the c != 0 runs (each relaxes after every event)")
     ap.add_argument("--gamma", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3])
     ap.add_argument("--kappa", type=float, nargs="+", default=[1e-5, 1e-4])
     ap.add_argument("--c", type=float, nargs="+", default=[-50.0, 50.0])
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--scale", type=float, default=1.0, help="multiply seeds; >= 2 adds W=64")
+    ap.add_argument("--scale", type=float, default=1.0,
+                    help="multiply seeds; >= 2 adds W=64 (c = 0) and W=32 (feedback)")
     ap.add_argument("--z0", type=float, default=3.9)
     ap.add_argument("--z-min", type=float, default=2.6)
     ap.add_argument("--workers", type=int, default=None)
@@ -50,18 +54,20 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.smoke:
         a.W, a.gamma, a.kappa, a.c, a.seeds, a.z0, a.z_min = [8], [0.2], [1e-4], [50.0], 1, 4.2, 3.0
+        a.W_feedback = [8]
     seeds = max(1, int(round(a.seeds * a.scale)))
     Ws = list(a.W) + ([64] if a.scale >= 2 and 64 not in a.W else [])
+    Wf = list(a.W_feedback) + ([32] if a.scale >= 2 and 32 not in a.W_feedback else [])
     runs = a.runs or os.path.join(a.out, "severing_runs")
     os.makedirs(a.out, exist_ok=True)
     opts = dict(z0=a.z0, z_min=a.z_min, on_fail="flag", record_dz=0.01)
     cs = [0.0] + [c for c in a.c if c != 0]
     rows = []
-    for W in Ws:
+    for W in sorted(set(Ws) | set(Wf)):
         base = ensure(dict(W=W, gamma=a.gamma, kappa=a.kappa, c=[0.0]), seeds, opts, out=runs,
                       workers=a.workers)
         fb = {}
-        if len(cs) > 1:
+        if len(cs) > 1 and W in Wf:
             fb = ensure(dict(W=W, gamma=a.gamma, kappa=[min(a.kappa)], c=cs[1:]), seeds,
                         {k: v for k, v in opts.items() if k != "record_dz"}, out=runs,
                         workers=a.workers)
