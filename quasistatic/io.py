@@ -391,13 +391,18 @@ def write_shear(path, result, options: dict) -> None:
     _check_writable(path)
     net = result.network
     tmp = f"{path}.tmp"
-    with h5py.File(tmp, "w") as f:
-        f.attrs.update(format=SHEAR_FORMAT, format_version=1, package_version=__version__,
-                       W=net.lattice.W, z=net.z, kappa=net.kappa, mu=net.mu,
-                       n_refined=result.n_refined, **options)
-        f.create_dataset("records", data=result.records, maxshape=(None,), chunks=True)
-        write_network(f.create_group("network"), net)
-    os.replace(tmp, path)
+    attrs = {**options, **dict(format=SHEAR_FORMAT, format_version=1,
+                               package_version=__version__, W=net.lattice.W, z=net.z,
+                               kappa=net.kappa, mu=net.mu, n_refined=result.n_refined)}
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs.update(attrs)
+            f.create_dataset("records", data=result.records, maxshape=(None,), chunks=True)
+            write_network(f.create_group("network"), net)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def read_shear(path) -> dict:

@@ -207,3 +207,43 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
         write_shear(out, result, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
                                       ftol=ftol, method=method, preconditioner=preconditioner))
     return result
+
+
+# ---------------------------------------------------------------------------------------
+# the sweep protocol "shear" (quasistatic.sweep)
+# ---------------------------------------------------------------------------------------
+SHEAR_PROTOCOL_DEFAULTS = dict(W=16, z0=3.3, kappa=1e-5, mu=1.0, gamma_min=1e-3,
+                               gamma_max=1.0, steps_per_decade=10, refine=True, ftol=1e-10,
+                               on_fail="flag")
+
+
+def run_shear_protocol(params: dict, out_path) -> dict:
+    """One realization for ``quasistatic sweep`` with ``protocol = "shear"``: a network at
+    ``z0`` (grid keys W, z0, kappa; options gamma_min, gamma_max, steps_per_decade, refine,
+    ftol, on_fail, mu) sheared through the schedule; writes the shear HDF5 file with
+    ``status = "finished"``.  A shear run is short, so an unfinished file is redone."""
+    from .network import make_network
+
+    unknown = set(params) - set(SHEAR_PROTOCOL_DEFAULTS) - {"seed"}
+    if unknown:
+        raise ValueError(f"shear protocol: unknown parameters {sorted(unknown)}")
+    p = {**SHEAR_PROTOCOL_DEFAULTS, **params}
+    net = make_network(int(p["W"]), float(p["z0"]), kappa=float(p["kappa"]), mu=float(p["mu"]),
+                       seed=int(p["seed"]))
+    res = shear(net, strain_schedule(p["gamma_min"], p["gamma_max"], int(p["steps_per_decade"])),
+                refine=bool(p["refine"]), ftol=float(p["ftol"]), on_fail=p["on_fail"])
+    from .io import write_shear
+
+    write_shear(out_path, res, {**{k: v for k, v in p.items() if k != "W"},
+                                "status": "finished"})
+    return dict(n_steps=len(res.records), n_refined=res.n_refined)
+
+
+def read_shear_events(path) -> np.ndarray:
+    """Records of a shear file with a ``relaxed`` column (all 1), for the sweep reduction."""
+    from numpy.lib import recfunctions as rfn
+
+    from .io import read_shear
+
+    rec = read_shear(path)["records"]
+    return rfn.append_fields(rec, "relaxed", np.ones(len(rec), np.int8), usemask=False)

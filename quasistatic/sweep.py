@@ -172,6 +172,35 @@ def _sever_info() -> ProtocolInfo:
 register_protocol("sever", run_sever, _sever_info())
 
 
+def run_shear(params: dict, out_path) -> dict:
+    """The ``shear`` protocol: :func:`quasistatic.shear.run_shear_protocol`."""
+    from .shear import run_shear_protocol
+
+    return run_shear_protocol(params, out_path)
+
+
+def _read_shear(path):
+    from .shear import read_shear_events
+
+    return read_shear_events(path)
+
+
+def _shear_info() -> ProtocolInfo:
+    from .shear import SHEAR_PROTOCOL_DEFAULTS
+
+    types = {k: type(v) for k, v in SHEAR_PROTOCOL_DEFAULTS.items()}
+    types.update(W=int, z0=float, kappa=float)
+    return ProtocolInfo(grid_keys=("W", "z0", "kappa"),
+                        option_keys=tuple(k for k in SHEAR_PROTOCOL_DEFAULTS
+                                          if k not in ("W", "z0", "kappa")),
+                        types=types, axis="gamma",
+                        quantities=("sigma_xy", "K", "bend_fraction", "diff_nonaffinity"),
+                        read_events=_read_shear)
+
+
+register_protocol("shear", run_shear, _shear_info())
+
+
 # ---------------------------------------------------------------------------------------
 # the sweep description
 # ---------------------------------------------------------------------------------------

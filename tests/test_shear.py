@@ -66,3 +66,18 @@ def test_schedule_validation():
         strain_schedule(1e-3, 1.0, 0)
     g = strain_schedule(1e-3, 1.0, 10)
     assert g[0] == 1e-3 and g[-1] == pytest.approx(1.0) and len(g) == 31
+
+
+def test_shear_protocol_in_a_sweep(tmp_path):
+    from quasistatic.sweep import reduce_sweep, run_sweep
+
+    spec = dict(protocol="shear", seed=1, n_seeds=2, grid=dict(W=8, z0=[3.6, 3.9], kappa=1e-4),
+                options=dict(gamma_min=1e-2, steps_per_decade=3))
+    rep = run_sweep(spec, tmp_path / "sw", workers=1, verbose=False)
+    assert rep.ok and len(rep.executed) == 4
+    again = run_sweep(spec, tmp_path / "sw", workers=1, verbose=False)
+    assert len(again.executed) == 0 and len(again.skipped) == 4  # finished runs are kept
+    s = reduce_sweep(tmp_path / "sw", bins=5)
+    assert s["axis"] == "gamma" and s["K"]["mean"].shape[0] == 2
+    # the denser network is the stiffer one at the largest strain
+    assert np.nanmean(s["K"]["mean"][1, -2:]) > np.nanmean(s["K"]["mean"][0, -2:])
