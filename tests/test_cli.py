@@ -1,0 +1,70 @@
+"""The command line: relax, export, info, shear, and its error messages."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import quasistatic as qs
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "quasistatic.cli", *args],
+                          capture_output=True, text=True)
+
+
+def test_relax_json_and_save(tmp_path):
+    out, net_file = tmp_path / "obs.json", tmp_path / "net.h5"
+    r = cli("relax", "--W", "8", "--z", "3.8", "--kappa", "1e-3", "--gamma", "0.1",
+            "--json", str(out), "--save", str(net_file))
+    assert r.returncode == 0, r.stderr
+    obs = json.load(open(out))
+    for k in ("sigma_xy", "sigma_xx", "H_stretch", "H_bend", "bend_fraction", "nonaffinity",
+              "z", "n_bonds", "n_nodes", "fmax", "success"):
+        assert k in obs
+    assert obs["success"] and obs["fmax"] < 1e-10
+    # the saved network gives the same observables when recomputed in the library
+    net = qs.load_network(net_file)
+    m = net.model()
+    again = qs.observables(m, net.x.ravel(), net.lattice.X)
+    assert again["sigma_xy"] == pytest.approx(obs["sigma_xy"], rel=1e-12)
+    # and relaxing the loaded network again does no work
+    r2 = cli("relax", "--load", str(net_file))
+    assert r2.returncode == 0 and json.loads(r2.stdout)["nit"] == 0
+
+
+def test_export_and_info(tmp_path):
+    r = cli("export", "--W", "6", "--z", "4.0", "--lammps", str(tmp_path / "n"),
+            "--h5", str(tmp_path / "n.h5"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "n.data").exists() and (tmp_path / "n.in").exists()
+    r = cli("info", str(tmp_path / "n.h5"))
+    assert r.returncode == 0 and "lattice_active" in r.stdout
+
+
+def test_shear_cli(tmp_path):
+    out = tmp_path / "s.h5"
+    r = cli("shear", "--W", "8", "--z", "3.8", "--kappa", "1e-4", "--gamma-min", "0.01",
+            "--steps-per-decade", "3", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    rec = qs.io.read_shear(out)["records"]
+    assert len(rec) >= 7 and np.all(np.isfinite(rec["K"]))
+    assert (tmp_path / "s_figs" / "shear.png").exists()
+
+
+@pytest.mark.parametrize("args,name", [
+    (["relax", "--W", "5"], "W must be"), (["relax", "--z", "7"], "z must"),
+    (["relax", "--kappa", "-1"], "kappa must"), (["relax", "--gamma", "nan"], "gamma must"),
+    (["sever", "--alpha0", "0"], "alpha0 must"), (["sever", "--z-min", "3.7"], "z_min must"),
+    (["relax", "--ftol", "-1"], "ftol"),
+])
+def test_bad_input_names_the_parameter(args, name):
+    r = cli(*args)
+    assert r.returncode == 2 and name in r.stderr and "Traceback" not in r.stderr
+
+
+def test_help_for_every_command():
+    for c in ("sever", "relax", "shear", "export", "plot", "sweep", "info"):
+        r = cli(c, "--help")
+        assert r.returncode == 0 and "usage" in r.stdout
