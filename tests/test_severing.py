@@ -269,3 +269,14 @@ def test_cli_sever_writes_record_and_figures(tmp_path):
     r = subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", "--alpha0", "-1"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "alpha0 must be" in r.stderr
+
+
+def test_stop_conditions_sigma_tmax_events():
+    r = sever(**SMALL, c=10.0, sigma_min=5e-3)
+    assert r.stop_reason.startswith("sigma_xy below sigma_min")
+    assert r.records["sigma_xy"][-1] < 5e-3 <= r.records["sigma_xy"][-2]
+    r = sever(**SMALL, t_max=0.05)
+    assert r.stop_reason.startswith("t >= t_max") and r.records["t"][-2] < 0.05 <= r.records["t"][-1]
+    r = sever(**SMALL, max_events=5)
+    assert r.stop_reason.startswith("max_events") and len(r.records) == 6
+    assert r.records["relaxed"][-1] == 1  # the final record is always relaxed
