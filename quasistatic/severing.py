@@ -217,7 +217,6 @@ class _Runner:
         self.model = None
         self.tau = None
         self.timings = dict(relax=0.0, prune=0.0, bookkeeping=0.0, io=0.0)
-        self.relaxed_at = -1  # event index of the last relaxation
         self.snapshots = []  # (event, positions, active) not yet written
 
     def relax(self, cold=False) -> dict:
@@ -254,7 +253,6 @@ class _Runner:
                 f"record it and go on")
         net.x = res.x.reshape(-1, 2).copy()
         self.tau = m.tensions(res.x)
-        self.relaxed_at = self.event
         obs = observables(m, res.x, net.lattice.X)
         obs.update(relaxed=1, converged=int(bool(res.success)), nit=int(res.nit),
                    cg_iters=int(getattr(res, "cg_iters", 0)), solver=res.method_used,

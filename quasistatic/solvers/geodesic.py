@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 from . import precond as pc
-from .assembly import add_diag
+from .assembly import add_diag, inf_norm
 from ..energy import turning_angle
 
 
@@ -115,23 +115,62 @@ def residual_accel(model, x, step, h):
     return residual_jtw(model, x, wb, wt)
 
 
+# The previous policy of this phase (refactor when a PCG solve, step or acceleration,
+# needed > 6 iterations at a relative tolerance of 1e-3; lambda * 0.3 per good step,
+# lambda * 4 per rejection; exact-then-PSD factorisation at every refactor), kept for the
+# benchmark comparison (``geo_options=dict(policy="legacy")``).
+LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.3,
+              lam_jump=0.0, sticky_psd=False, acc_counts=True, reuse_ratio=0.0,
+              lam_floor_tau=0.0)
+
+# The default policy (measured in docs/performance.md, "factor reuse"): a stale factor is
+# kept as the PCG preconditioner while a step solve needs at most ``cg_next`` iterations;
+# looser inner tolerances (the step is an LM step, the acceleration only a correction);
+# lambda / 10 on very good steps; on a rejection lambda jumps to the Rayleigh quotient of
+# the rejected step (the damping that actually shortens it); after one indefinite exact
+# factor in a phase the next refactorisations go straight to the PSD part.
+DEFAULT = dict(cg_refactor=8, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
+               lam_jump=1.0, sticky_psd=False, acc_counts=False, reuse_ratio=0.3,
+               lam_floor_tau=0.5)
+
+
 def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, timer,
                 alpha=0.75, h=0.1, probe=1e-3, lam0=1e-3, lam_min=1e-12, lam_max=1e4,
-                lam_up=4.0, lam_down=0.3, cg_refactor=12, cg_tol=1e-3, maxstep=0.3,
-                max_reject=12, shrink_min=0.05, accel=True, form="residual", callback=None, verbose=False, curvature_tol=1e-10):
+                lam_up=4.0, lam_down=None, cg_refactor=None, cg_next=None, cg_tol=None,
+                cg_tol_acc=None, lam_jump=None, sticky_psd=None, acc_counts=None, reuse_ratio=None,
+                lam_floor_tau=None, policy="default",
+                maxstep=0.3, max_reject=12, shrink_min=0.05, accel=True, form="residual",
+                callback=None, verbose=False, curvature_tol=1e-10):
     """Run LM + geodesic acceleration from ``x`` until ``max|f| < ftol``; see module doc.
+
+    ``policy`` ('default' or 'legacy') selects the refactorisation / lambda constants
+    (:data:`DEFAULT`, :data:`LEGACY`); any of them can be overridden by keyword.
 
     Returns ``x, E, g, info`` with info = dict(reason in {'ftol', 'maxiter', 'stalled',
     'nonfinite'}).  ``counts`` (nit, cg, setups, nfev, reject, geo) and ``timer`` are
-    updated in place; the last factor is left in ``state.precond`` (``exact=False``).
+    updated in place; the last factor is left in ``state.precond``; when it factorised
+    the exact reduced Hessian ``A_f`` plus ``lambda_f I`` and was positive definite it
+    carries ``A_ref = A_f`` and ``shift = lambda_f`` (a Weyl certificate for the minimum
+    check, see :mod:`.newton`), else ``A_ref = None``.
     """
+    par = dict(LEGACY if policy == "legacy" else DEFAULT)
+    for k, v in dict(cg_refactor=cg_refactor, cg_next=cg_next, cg_tol=cg_tol,
+                     cg_tol_acc=cg_tol_acc, lam_down=lam_down, lam_jump=lam_jump,
+                     sticky_psd=sticky_psd, acc_counts=acc_counts, reuse_ratio=reuse_ratio,
+                     lam_floor_tau=lam_floor_tau).items():
+        if v is not None:
+            par[k] = v
+    cg_refactor, cg_next, cg_tol = par["cg_refactor"], par["cg_next"], par["cg_tol"]
+    cg_tol_acc, lam_down, lam_jump = par["cg_tol_acc"], par["lam_down"], par["lam_jump"]
+    sticky_psd, acc_counts = par["sticky_psd"], par["acc_counts"]
+    reuse_ratio, lam_floor_tau = par["reuse_ratio"], par["lam_floor_tau"]
     free = np.asarray(model.free, bool)
     stats = state.stats
     lam = float(stats.get("lm_lambda", lam0))
     lam = min(max(lam, lam_min), lam_max)
     F = state.precond if isinstance(state.precond, pc.Factor) else None
-    F_lam = stats.get("lm_factor_lambda", None) if F is not None else None
     use_psd = False
+    psd_seen = False
     n_rej = 0
     E_noise = lambda E: 1e-13 * (abs(E) + 1e-300)  # noqa: E731
 
@@ -140,6 +179,8 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
 
     fm = fmax_of(g)
     reason = "ftol"
+    lam_lo = None if lam_floor_tau else lam_min
+    F_lam = getattr(F, "lam", None) if F is not None else None
     es0 = eb0 = None
     need_refactor = False
     while fm >= ftol:
@@ -154,6 +195,11 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
         if not np.all(np.isfinite(A.data)):
             reason = "nonfinite"
             break
+        if lam_lo is None:
+            # damping below the curvature tolerance of the minimum check only makes
+            # A + lam I indefinite along the softest modes (a wasted factorisation)
+            lam_lo = max(lam_min, lam_floor_tau * curvature_tol * inf_norm(A))
+            lam = max(lam, lam_lo)
         gr = g[dofs]
 
         def matvec(v):
@@ -162,48 +208,64 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
         fresh = False
 
         def refactor():
-            # the exact Hessian first; its PSD part when A + lam I is indefinite
-            nonlocal F, F_lam, B, use_psd, fresh
+            # the exact Hessian first (unless it was indefinite earlier in this phase and
+            # sticky_psd is set); its PSD part when A + lam I is indefinite
+            nonlocal F, F_lam, B, use_psd, fresh, psd_seen
             t0 = time.perf_counter()
-            use_psd, B = False, A
-            F = pc.Factor(add_diag(B, lam), order=stats.get("order"))
-            counts["setups"] += 1
-            stats["order"] = F.order
-            if not F.positive_definite:
+            F = None
+            if not (sticky_psd and psd_seen):
+                use_psd, B = False, A
+                F = pc.Factor(add_diag(B, lam), order=stats.get("order"))
+                counts["setups"] += 1
+                stats["order"] = F.order
+                F.A_ref, F.shift = (A, lam) if F.positive_definite else (None, None)
+            if F is None or not F.positive_definite:
+                psd_seen = True
                 use_psd = True
                 B = asm(model, x, psd=True)
                 F = pc.Factor(add_diag(B, lam), order=stats.get("order"))
                 counts["setups"] += 1
+                stats["order"] = F.order
+                F.A_ref, F.shift = None, None
             timer.add("setup", t0)
-            F_lam, fresh = lam, True
+            if verbose:
+                print(f"   refactor lam={lam:.2e} psd={use_psd} pd={F.positive_definite}")
+            fresh = True
             F.exact = False
+            F.lam = F_lam = lam
             state.precond, state.precond_kind = F, "factor"
             stats["lm_factor_lambda"] = lam
             return F.positive_definite
 
-        def solve(b):
+        def solve(b, tol, cap, count_for_refactor):
             """(B + lam I)^-1 b: direct with a fresh factor, else PCG with the old one."""
             if fresh:
                 return F.solve(b), True
             t0 = time.perf_counter()
-            y, it, ok = _pcg(matvec, b, F.solve, cg_tol, cg_refactor)
+            y, it, ok = _pcg(matvec, b, F.solve, tol, cap)
             timer.add("solve", t0)
+            if verbose:
+                print(f"   pcg it={it} ok={ok} tol={tol:.0e} lam={lam:.2e} step={count_for_refactor}")
             counts["cg"] += it
             nonlocal need_refactor
-            need_refactor = need_refactor or it > cg_refactor // 2
+            if count_for_refactor:
+                need_refactor = need_refactor or it > cg_next
             return y, ok
 
-        if F is None or F.n != len(dofs) or need_refactor:
+        stale_ok = F_lam is None or lam >= reuse_ratio * F_lam
+        if F is None or F.n != len(dofs) or need_refactor or not stale_ok:
+            # (a factor of B_f + lam_f I with lam_f >> lam leaves the soft modes below
+            # lam_f to PCG: measured, such attempts ran into the iteration cap)
             need_refactor = False
             if not refactor():
                 lam *= lam_up
                 continue
-        p, ok = solve(-gr)
+        p, ok = solve(-gr, cg_tol, cg_refactor, True)
         if not ok:
             if not refactor():
                 lam *= lam_up
                 continue
-            p, ok = solve(-gr)
+            p, ok = solve(-gr, cg_tol, cg_refactor, True)
         # a node moves at most maxstep: scale the step (a ~ |p|^2 follows)
         step = np.zeros_like(x)
         step[dofs] = p
@@ -233,7 +295,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                 Tpp = (2.0 / hh ** 2) * (gh[dofs] - gr - hh * Ap)
             # the same damped operator as p (a stale factor of another lambda would
             # amplify the soft modes by 1/lambda_f instead of 1/lambda)
-            acc, _ = solve(-Tpp)
+            acc, ok_a = solve(-Tpp, cg_tol_acc, cg_refactor, acc_counts)
             ratio = 2.0 * float(np.linalg.norm(acc)) / float(np.linalg.norm(p))
         shrunk = False
         if np.isfinite(ratio) and ratio > alpha:
@@ -266,7 +328,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
         if verbose:
             print(f"lm {counts['nit']:4d} E={E:.12e} fmax={fm:.2e} lam={lam:.2e} fresh={fresh} "
                   f"psd={use_psd} |p|={pmax:.2e} ratio={ratio:.2e} dE={dE:.2e} "
-                  f"rho={-dE / pred if pred > 0 else np.nan:.3f} acc={accepted}")
+                  f"rho={-dE / pred if pred > 0 else np.nan:.3f} acc={accepted} cg={counts['cg']}")
         if accepted:
             if not (np.isfinite(Et) and np.all(np.isfinite(gt))):
                 reason = "nonfinite"
@@ -280,7 +342,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
             if shrunk:
                 lam = min(lam * 2.0, lam_max)
             elif rho > 0.75 and ratio < 0.5 * alpha:
-                lam = max(lam * lam_down, lam_min)
+                lam = max(lam * lam_down, lam_lo)
             if callback is not None:
                 try:
                     callback(dict(x=x, energy=E, fmax=fm, nit=counts["nit"],
@@ -291,7 +353,15 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
         else:
             counts["reject"] += 1
             n_rej += 1
-            lam = min(lam * lam_up, lam_max)
+            lam_new = lam * lam_up
+            if lam_jump > 0.0:
+                # the damping that shortens this step: lambda of the order of its
+                # Rayleigh quotient (raising lambda far below it leaves p unchanged)
+                pp = float(p @ p)
+                c = float(p @ Ap) / pp if pp > 0 else 0.0
+                if np.isfinite(c) and c > 0:
+                    lam_new = max(lam_new, lam_jump * c)
+            lam = min(lam_new, lam_max)
             if n_rej >= max_reject or lam >= lam_max:
                 reason = "stalled"
                 break

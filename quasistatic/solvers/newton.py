@@ -239,15 +239,17 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             tau, _ = curvature_shift(A_now, curvature_tol)
             P = state.precond
             certified = False
-            A_f = stats.get("A_exact")
-            if (isinstance(P, pc.Factor) and getattr(P, "exact", False) and A_f is not None
-                    and A_f.shape == A_now.shape):
-                # Weyl: lambda_min(A_now) >= -tau/2 - ||A_now - A_factored||
-                dA = inf_norm(A_now - A_f)
-                certified = dA <= 0.5 * tau
+            A_f, s_f = getattr(P, "A_ref", None), getattr(P, "shift", None)
+            gap = None
+            if (isinstance(P, pc.Factor) and P.positive_definite and A_f is not None
+                    and s_f is not None and A_f.shape == A_now.shape):
+                # Weyl: the PD factor of A_f + s_f I proves lambda_min(A_f) > -s_f, so
+                # lambda_min(A_now) >= -s_f - ||A_now - A_f||_2 >= -s_f - ||A_now - A_f||_inf
+                gap = s_f + inf_norm(A_now - A_f)
+                certified = gap <= tau
             if certified:
-                min_info = dict(passed=True, n_neg=0, lam_min_bound=-tau, tau=tau,
-                                certificate="weyl")
+                min_info = dict(passed=True, n_neg=0, lam_min_bound=-gap, tau=tau,
+                                certificate="weyl", weyl_gap=gap)
                 status = Status.SUCCESS
                 break
             t0 = time.perf_counter()
@@ -258,13 +260,14 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             min_info = {k: v for k, v in chk.items()
                         if k not in ("direction", "factor", "dofs", "pin")}
             min_info["certificate"] = "inertia"
+            min_info["weyl_gap"] = gap
             if chk["passed"]:
                 if kind == "factor" and chk["factor"] is not None:
                     # exact PD factor at the minimum: the best preconditioner for the next event
                     state.precond, state.precond_kind = chk["factor"], kind
                     state.precond.exact = True
+                    state.precond.A_ref, state.precond.shift = A_now, 0.5 * tau
                     stats["order"] = chk["factor"].order
-                    stats["A_exact"] = A_now
                 status = Status.SUCCESS
                 break
             # not a minimum: follow the negative-curvature direction
@@ -293,10 +296,9 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         if need_setup or state.precond is None:
             P, exact = setup(A, psd_fn, tau)
             P.exact = exact
+            P.A_ref, P.shift = (A, 0.5 * tau) if exact else (None, None)
             state.precond, state.precond_kind = P, kind
             need_setup = False
-            if exact:
-                stats["A_exact"] = A
             fresh = True
         else:
             fresh = False
@@ -327,9 +329,8 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             # stale preconditioner too weak: rebuild and solve again
             P, exact = setup(A, psd_fn, tau)
             P.exact = exact
+            P.A_ref, P.shift = (A, 0.5 * tau) if exact else (None, None)
             state.precond = P
-            if exact:
-                stats["A_exact"] = A
             t0 = time.perf_counter()
             p, info = steihaug(A, gr, P.solve, delta, tol, cap, tol_abs)
             dt = T.add("solve", t0)
