@@ -296,3 +296,27 @@ def test_geodesic_and_trust_reach_same_minimum_from_near_start(relaxed):
     rt = relax(m, start, step="trust")
     assert rg.success and rt.success
     assert rg.energy == pytest.approx(rt.energy, rel=1e-10)
+
+
+def test_factor_reuse_policy_and_legacy_reach_same_minimum(relaxed):
+    # the default LM-geodesic refactorisation policy and the previous one, same start
+    net, m, x0, res = relaxed
+    start = res.x + 1e-3 * np.random.default_rng(11).standard_normal(m.n_dof) * m.free
+    rd = relax(m, start)
+    rl = relax(m, start, geo_options=dict(policy="legacy"))
+    assert rd.success and rl.success
+    assert rd.energy == pytest.approx(rl.energy, rel=1e-10)
+    assert rd.min_check["certificate"] in ("weyl", "inertia")
+
+
+def test_weyl_certificate_only_within_the_curvature_tolerance(relaxed):
+    # a warm start at the certified minimum with a perturbed model must not inherit the
+    # certificate: the gap s_f + ||A_now - A_f|| is checked against tau
+    net, m, x0, res = relaxed
+    start = res.x + 1e-4 * np.random.default_rng(12).standard_normal(m.n_dof) * m.free
+    r = relax(m, start, state=res.state)
+    assert r.success
+    info = r.min_check
+    if info["certificate"] == "weyl":
+        assert info["weyl_gap"] <= info["tau"]
+    assert check_minimum(m, r.x)["passed"]
