@@ -114,9 +114,6 @@ def test_local_worker_count_does_not_change_files(reference, one_worker):
     assert_same_sweep(reference[1], one_worker)
 
 
-@pytest.mark.xfail(strict=False, reason="the Newton solver's preconditioner rebuilds depend "
-                   "on measured wall time (solvers/newton.py), so the mechanics columns "
-                   "are equal only to the solver tolerance, not bit for bit")
 def test_files_are_bitwise_identical(reference, one_worker):
     for name, r in reference[1].items():
         for k in EXACT + tuple(CLOSE):
@@ -132,7 +129,11 @@ def test_dask_local_cluster_gives_identical_files(reference, tmp_path):
         # through the address, as `quasistatic sweep --scheduler tcp://...` does
         rep = run_sweep(SPEC, tmp_path, scheduler=cluster.scheduler_address, verbose=False)
     assert rep.ok and sorted(rep.executed) == sorted(ref)
-    assert_same_sweep(ref, tables(tmp_path))
+    got = tables(tmp_path)
+    assert_same_sweep(ref, got)
+    for name, r in ref.items():  # bit for bit: the solver's path does not depend on timing
+        for k in EXACT + tuple(CLOSE):
+            assert r["events"][k].tobytes() == got[name]["events"][k].tobytes(), k
 
 
 def test_seeds_depend_only_on_sweep_seed_and_grid_point():

@@ -4,9 +4,9 @@ One iteration at positions ``x`` (flat (2N,), units l0):
 
 1. assemble the exact reduced Hessian ``A`` (free DOFs minus one pinned node);
 2. make sure a symmetric positive definite preconditioner ``M`` exists: the last one
-   (possibly from the previous event) is reused while its measured cost is lower than a
-   new set-up (``(k - 2) * t_cg_iter > t_setup`` triggers a rebuild, ``k`` the last CG
-   count); a new ``"factor"`` preconditioner factorises the exact ``A + tau/2 I`` and, if
+   (possibly from the previous event) is reused while its cost is lower than a new set-up
+   (``k - 2 > SETUP_COST_IN_CG_ITERS`` triggers a rebuild, ``k`` the last CG count; a fixed
+   cost ratio, not a timing, so the path is reproducible); a new ``"factor"`` preconditioner factorises the exact ``A + tau/2 I`` and, if
    that has a negative pivot, the PSD part (compressed-bond geometric term and second-order
    bending term dropped) plus the same shift;
 3. Steihaug-Toint PCG on ``A p = -g`` inside ``||p||_M <= Delta``, stopping at the
@@ -35,6 +35,12 @@ from .fire import _cap, fire
 from .geodesic import lm_geodesic
 from .minimum import check_minimum as _check_minimum, curvature_shift, reduced_dofs
 from .result import MESSAGES, RelaxResult, SolverState, Status
+
+#: cost of one factorisation in units of one preconditioned CG iteration, for the decision to
+#: rebuild a stale factor.  Measured at W = 64 (13-26 ms against ~1 ms per iteration) and
+#: fixed here rather than timed at run time, so that the solver's path, hence its result to
+#: the last bit, does not depend on the machine's load (same seed, same records).
+SETUP_COST_IN_CG_ITERS = 15.0
 
 
 def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
@@ -207,7 +213,8 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         else:
             P = pc.Jacobi(A)
             counts["setups"] += 1
-        stats["t_setup"] = T.add("setup", t0)
+        T.add("setup", t0)
+        stats["t_setup"] = SETUP_COST_IN_CG_ITERS
         return P, exact
 
     if (step == "geodesic" and kind == "factor" and fm >= ftol and np.isfinite(E)
@@ -256,7 +263,8 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             chk = _check_minimum(model, x, curvature_tol=curvature_tol, dofs=dofs,
                                 pin=state.pin, order=stats.get("order"), A=A_now)
             counts["setups"] += 1
-            stats["t_setup"] = T.add("setup", t0)
+            T.add("setup", t0)
+            stats["t_setup"] = SETUP_COST_IN_CG_ITERS
             min_info = {k: v for k, v in chk.items()
                         if k not in ("direction", "factor", "dofs", "pin")}
             min_info["certificate"] = "inertia"
@@ -324,7 +332,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         dt = T.add("solve", t0)
         counts["cg"] += info["iters"]
         if info["iters"]:
-            stats["t_cg_iter"] = dt / info["iters"]
+            stats["t_cg_iter"] = 1.0  # cost unit (see SETUP_COST_IN_CG_ITERS)
         if (info["exit"] in ("maxiter", "breakdown")) and not fresh:
             # stale preconditioner too weak: rebuild and solve again
             P, exact = setup(A, psd_fn, tau)
@@ -336,7 +344,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             dt = T.add("solve", t0)
             counts["cg"] += info["iters"]
             if info["iters"]:
-                stats["t_cg_iter"] = dt / info["iters"]
+                stats["t_cg_iter"] = 1.0
         # rebuild at the next step when the extra CG iterations cost more than a set-up
         if stats.get("t_setup") and stats.get("t_cg_iter"):
             need_setup = (info["iters"] - 2) * stats["t_cg_iter"] > stats["t_setup"]

@@ -23,7 +23,7 @@ def choose_preconditioner(model, preconditioner="auto"):
     in 1-3 iterations, and stays reusable across a bond cut; smoothed-aggregation AMG needs
     hundreds to thousands of iterations because a third of the modes are floppy (held only
     by bending, stiffness ~ kappa) and are not in its near-null space; Jacobi needs
-    thousands.  So ``auto`` is ``factor`` at every size we could measure (up to W = 256).
+    thousands.  So ``auto`` is ``factor`` (measured at W = 32 and 64).
     """
     return "factor" if preconditioner == "auto" else preconditioner
 
