@@ -45,6 +45,19 @@ def lowest_direction(A, factor=None):
     return V[:, 0], float(lam[0])
 
 
+def _lowest_or_conservative(A, w, rq, tau):
+    """Eigensolver fallback; if it does not converge, report the point as *not* verified
+    (a saddle is never accepted), keeping the best direction known."""
+    try:
+        return lowest_direction(A)
+    except sla.ArpackNoConvergence as exc:
+        if exc.eigenvalues is not None and len(exc.eigenvalues):
+            return exc.eigenvectors[:, 0], float(exc.eigenvalues[0])
+        if w is None:
+            w = np.ones(A.shape[0])
+        return w, float("nan")  # unknown lambda_min: the check does not pass
+
+
 def check_minimum(model, x, *, curvature_tol=1e-10, assembler=None, dofs=None, pin=None,
                   order=None, A=None):
     """Test whether ``x`` is a minimum of ``model`` up to ``curvature_tol`` (see module doc).
@@ -77,11 +90,24 @@ def check_minimum(model, x, *, curvature_tol=1e-10, assembler=None, dofs=None, p
             return out
         w = F.negative_direction()
         rq = float(w @ (A @ w)) / float(w @ w) if w is not None else np.inf
-        if not (rq < -tau):  # pivot sign not confirmed: ask an eigensolver
-            w, rq = lowest_direction(A)
+        if not (rq < -tau):
+            # lambda_min(A) < -tau/2 but the pivot direction does not show < -tau: decide
+            # with the full shift, by inertia again (an eigensolver can fail to converge on
+            # these nearly singular matrices): no negative pivot of A + tau I means
+            # lambda_min >= -tau; one gives a direction with w.A.w < -tau w.w
+            F2 = Factor(add_diag(A, tau), order=order)
+            if F2.symmetric and F2.n_neg == 0 and np.all(np.isfinite(F2.d)):
+                out["lam_min_bound"] = -tau
+                out["factor"] = F2
+                return out
+            w2 = F2.negative_direction() if F2.symmetric else None
+            if w2 is not None:
+                w, rq = w2, float(w2 @ (A @ w2)) / float(w2 @ w2)
+            if not (rq < -tau):
+                w, rq = _lowest_or_conservative(A, w, rq, tau)
     else:
         out["n_neg"] = None
-        w, rq = lowest_direction(A)
+        w, rq = _lowest_or_conservative(A, None, np.inf, tau)
     out["lam_min_bound"] = rq
     out["passed"] = bool(rq >= -tau)
     if not out["passed"]:
