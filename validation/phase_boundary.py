@@ -40,8 +40,18 @@ GAMMAS_OF_INTEREST = (0.05, 0.1, 0.2, 0.3)
 
 
 def sample(job):
-    W, kappa, z, seed, gmin, gmax, spd = job
+    """One realization; an error is recorded (NaN estimates), it does not stop the study."""
     t0 = time.perf_counter()
+    try:
+        return _sample(job, t0)
+    except Exception as exc:  # noqa: BLE001  (reported in the CSV and the log)
+        W, kappa, z, seed = job[:4]
+        return dict(W=W, kappa=kappa, z_target=z, z=math.nan, seed=seed,
+                    error=f"{type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0)
+
+
+def _sample(job, t0):
+    W, kappa, z, seed, gmin, gmax, spd = job
     net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed)
     out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed)
     if kappa > 0:
@@ -79,7 +89,10 @@ def summarize(rows):
     keys = sorted({(r["W"], r["kappa"], r["z_target"]) for r in rows})
     summary = []
     for W, kappa, z in keys:
-        sel = [r for r in rows if (r["W"], r["kappa"], r["z_target"]) == (W, kappa, z)]
+        sel = [r for r in rows if (r["W"], r["kappa"], r["z_target"]) == (W, kappa, z)
+               and "error" not in r]
+        if not sel:
+            continue
         ests = ESTIMATORS_K if kappa > 0 else ("onset",)
         for e in ests:
             m, s, n = mean_sem([r.get(e, math.nan) for r in sel])
@@ -158,16 +171,20 @@ def main(argv=None):
             for W in Ws for k in a.kappa for z in a.z for s in range(seeds)]
     t0 = time.perf_counter()
     rows = []
+    def report(r):
+        rows.append(r)
+        print(f"W={r['W']} kappa={r['kappa']:g} z={r['z']:.3f} seed={r['seed']}: "
+              + " ".join(f"{e}={r[e]:.4g}" for e in ESTIMATORS_K + ("onset",) if e in r)
+              + (f" ERROR {r['error']}" if "error" in r else "")
+              + f"  ({r['seconds']:.1f} s)", flush=True)
+
     if a.workers > 1:
         with ProcessPoolExecutor(a.workers) as ex:
             for r in ex.map(sample, jobs):
-                rows.append(r)
-                print(f"W={r['W']} kappa={r['kappa']:g} z={r['z']:.3f} seed={r['seed']}: "
-                      + " ".join(f"{e}={r[e]:.4g}" for e in ESTIMATORS_K + ("onset",) if e in r)
-                      + f"  ({r['seconds']:.1f} s)", flush=True)
+                report(r)
     else:
         for j in jobs:
-            rows.append(sample(j))
+            report(sample(j))
     summary = summarize(rows)
     fields = sorted({k for r in rows for k in r})
     with open(os.path.join(a.out, "phase_boundary.csv"), "w", newline="") as f:
