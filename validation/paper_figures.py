@@ -3,7 +3,7 @@
 * fig3.png -- gamma = 0.2, kappa = 1e-5, c = -50, 0, +50: (a) sigma and z against t,
   (b) sigma and H_bend/H_total against z, z decreasing to the right, with the z_c line;
 * fig4.png -- c = 0: sigma and H_bend/H_total against z for gamma = 0.05, 0.1, 0.2, 0.3 at
-  kappa = 1e-4 (left) and 1e-5 (right);
+  kappa = 1e-5 (left) and 1e-4 (right);
 * fig5.png -- sigma and the nonaffinity Gamma against z for the same strains at c = -50 (left)
   and c = +50 (right), kappa = 1e-5.
 
