@@ -60,7 +60,8 @@ class SolverState:
     DOFs that lost all their terms are padded with unit diagonal, so sizes do not change,
     and a stale preconditioner is simply a preconditioner for a nearby matrix (a bond cut
     is a low-rank change, which PCG absorbs in a few iterations).  It rebuilds itself when
-    the measured cost of the extra CG iterations exceeds the cost of a new set-up.
+    the extra CG iterations exceed the cost of a new set-up, counted as a fixed number of
+    iterations (``newton.SETUP_COST_IN_CG_ITERS``), never timed, for reproducibility.
     """
 
     n_dof: int = 0
