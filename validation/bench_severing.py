@@ -6,7 +6,8 @@ time split (relaxation, pruning, bookkeeping, I/O).
 
 Without --full each case runs ``--events`` events from z0 = 3.6 (c = 0 relaxes at records
 every ``(z0 - z_min)/100`` in z, as the CLI default) and the time of a full run to z = 2.4 is
-*estimated* as (events of a full run) / (events per second), the number of events of a full
+*estimated* as (cold start) + (events of a full run) / (events per second after the cold
+start), the number of events of a full
 run being measured cheaply from a c = 0 run at gamma = 0 (no solve).  Ratios between cases are
 taken in the same run; absolute times depend on the machine's load.
 """
@@ -33,7 +34,9 @@ def run_case(W, c, events, full, tmp):
     n = len(res.records) - 1
     ev = res.records
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-    return dict(W=W, c=c, events=n, wall=wall, rate=n / wall, unconverged=unconv,
+    cold = float(ev["relax_time"][0])  # the initial relaxation from the affine state
+    return dict(W=W, c=c, events=n, wall=wall, cold=cold, rate=n / max(wall - cold, 1e-9),
+                unconverged=unconv,
                 **{k: res.timings.get(k, 0.0) for k in ("relax", "prune", "bookkeeping", "io")},
                 z_end=float(ev["z"][-1]))
 
@@ -58,15 +61,15 @@ def main():
             for c in a.c:
                 r = run_case(W, c, a.events, a.full, tmp)
                 r["n_full"] = n_full
-                r["est_full_s"] = r["wall"] if a.full else n_full / r["rate"]
+                r["est_full_s"] = r["wall"] if a.full else r["cold"] + n_full / r["rate"]
                 rows.append(r)
                 print(f"W={W} c={c:g}: {r['events']} events in {r['wall']:.1f} s", flush=True)
-    print(f"\n{'W':>3} {'c':>5} {'events':>6} {'ev/s':>7} {'relax%':>7} {'prune%':>7} "
-          f"{'book%':>6} {'io%':>5} {'unconv':>6} {'full run (s)':>13}")
+    print(f"\n{'W':>3} {'c':>5} {'events':>6} {'cold(s)':>8} {'ev/s':>7} {'relax%':>7} "
+          f"{'prune%':>7} {'book%':>6} {'io%':>5} {'unconv':>6} {'full run (s)':>13}")
     for r in rows:
         tot = r["wall"]
         est = "" if a.full else " (est.)"
-        print(f"{r['W']:>3} {r['c']:>5.0f} {r['events']:>6} {r['rate']:>7.2f} "
+        print(f"{r['W']:>3} {r['c']:>5.0f} {r['events']:>6} {r['cold']:>8.1f} {r['rate']:>7.2f} "
               f"{100 * r['relax'] / tot:>7.1f} {100 * r['prune'] / tot:>7.1f} "
               f"{100 * r['bookkeeping'] / tot:>6.1f} {100 * r['io'] / tot:>5.1f} "
               f"{r['unconverged']:>6} {r['est_full_s']:>8.0f}{est}")
