@@ -12,9 +12,9 @@ transition point, or NaN when the curve does not show one (with the reason in ``
   asked); e.g. ``H_bend/H_total = 1/2``.
 * :func:`departure` -- where ``y`` first exceeds ``factor`` times its plateau, the median of
   its first ``n_plateau`` points (e.g. ``K/kappa`` leaving its bending plateau, factor 2).
-* :func:`stress_drop` -- along decreasing ``z``: where ``log sigma`` crosses halfway between its
-  plateau at the start (median of the first ``n_plateau`` points) and its floor at the end
-  (median of the last ``n_plateau`` points).
+* :func:`stress_drop` -- along decreasing ``z``: where ``sigma`` first falls an order of
+  magnitude (``factor``) below its starting plateau (median of the first ``n_plateau``
+  points), interpolated in ``log sigma``.
 * :func:`onset_by_bisection` -- for kappa = 0: the smallest strain at which a callable
   ``stress(gamma)`` exceeds a threshold, by bisection in ``log gamma``.
 
@@ -92,21 +92,29 @@ def departure(x, y, *, factor=2.0, n_plateau=3, log=True) -> float:
     return first_crossing(x, y, factor * plateau, direction=+1, log=log)
 
 
-def stress_drop(z, sigma, *, n_plateau=5) -> float:
-    """Connectivity of the stress drop along decreasing ``z`` (see module doc)."""
+def stress_drop(z, sigma, *, factor=10.0, n_plateau=5) -> float:
+    """Connectivity of the stress drop along decreasing ``z``: the first ``z`` at which
+    ``sigma`` falls below ``1/factor`` of its starting plateau (median of the first
+    ``n_plateau`` relaxed records), interpolated in ``log sigma``.
+
+    A threshold relative to the *start* is used because the end of a run is no floor: once
+    the bending-dominated network loses its last load path the stress falls to rounding
+    (1e-15), far below the bending plateau, and a midpoint between start and end would
+    sit at that second collapse instead of at the stretching-to-bending transition.
+    """
     z = np.asarray(z, float)
     s = np.asarray(sigma, float)
-    ok = np.isfinite(z) & np.isfinite(s) & (s > 0)
+    ok = np.isfinite(z) & np.isfinite(s)
     z, s = z[ok], s[ok]
-    if len(z) < 2 * n_plateau:
+    if len(z) <= n_plateau:
         return math.nan
     order = np.argsort(z)[::-1]
-    z, ls = z[order], np.log(s[order])
-    hi = float(np.median(ls[:n_plateau]))
-    lo = float(np.median(ls[-n_plateau:]))
-    if not hi - lo > math.log(3.0):  # less than a factor 3: no drop to speak of
+    z, s = z[order], s[order]
+    plateau = float(np.median(s[:n_plateau]))
+    if not plateau > 0:
         return math.nan
-    return first_crossing(z, ls, 0.5 * (hi + lo), direction=-1)
+    ls = np.log(np.maximum(s, plateau * 1e-300))
+    return first_crossing(z, ls, math.log(plateau / factor), direction=-1)
 
 
 def onset_by_bisection(stress, gamma_lo, gamma_hi, *, threshold=1e-9, rtol=1e-3,

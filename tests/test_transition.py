@@ -40,7 +40,12 @@ def test_stress_drop_on_sigmoid():
     z = np.linspace(3.9, 2.5, 141)
     zc = 3.2
     s = np.exp(np.log(1e-2) + (np.log(1e-7) - np.log(1e-2)) / (1 + np.exp((z - zc) / 0.02)))
-    assert stress_drop(z, s) == pytest.approx(zc, abs=3e-3)
+    # a second collapse to rounding at low z must not move the estimate
+    s2 = np.where(z < 2.8, 1e-16, s)
+    # sigma = plateau/10 where the logistic reaches log(10)/log(1e5) = 1/5 of its height
+    expect = zc + 0.02 * math.log(4.0)
+    assert stress_drop(z, s) == pytest.approx(expect, abs=3e-3)
+    assert stress_drop(z, s2) == pytest.approx(expect, abs=3e-3)
     assert math.isnan(stress_drop(z, np.full_like(z, 1e-3)))  # flat: no drop
 
 
