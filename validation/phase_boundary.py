@@ -103,12 +103,14 @@ def summarize(rows):
 
 
 def invert(summary, gammas=GAMMAS_OF_INTEREST):
-    """z_c(gamma) by linear interpolation of the mean gamma_c(z) (decreasing in z)."""
+    """z_c(gamma) by linear interpolation of the mean gamma_c(z): the first crossing of
+    gamma walking down from the highest z (noisy curves can cross again at low z)."""
     out = {}
     for W, kappa, e in sorted({(s["W"], s["kappa"], s["estimator"]) for s in summary}):
         pts = sorted((s["z"], s["gamma_c"]) for s in summary
                      if (s["W"], s["kappa"], s["estimator"]) == (W, kappa, e)
                      and np.isfinite(s["gamma_c"]))
+        pts = pts[::-1]  # from high z down: gamma_c grows as z falls from isostaticity
         zc = {}
         for g in gammas:
             val = math.nan
@@ -160,7 +162,18 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="validation/out")
     ap.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    ap.add_argument("--resummarize", action="store_true",
+                    help="recompute summary, z_c and figure from OUT/phase_boundary.csv")
     a = ap.parse_args(argv)
+    if a.resummarize:
+        with open(os.path.join(a.out, "phase_boundary.csv")) as f:
+            rows = [{k: (float(v) if k not in ("error", "all_converged") and v not in ("",)
+                         else v) for k, v in r.items()} for r in csv.DictReader(f)]
+        for r in rows:
+            r["W"], r["seed"] = int(r["W"]), int(r["seed"])
+            if r.get("error") in ("", None):
+                r.pop("error", None)
+        return _write_outputs(a, rows, seconds=None)
     if a.smoke:
         a.W, a.z, a.kappa, a.seeds, a.steps_per_decade = [8], [3.4, 3.9], [0.0, 1e-5], 1, 4
         a.gamma_min = 1e-2
@@ -185,6 +198,10 @@ def main(argv=None):
     else:
         for j in jobs:
             report(sample(j))
+    return _write_outputs(a, rows, seconds=time.perf_counter() - t0)
+
+
+def _write_outputs(a, rows, seconds):
     summary = summarize(rows)
     fields = sorted({k for r in rows for k in r})
     with open(os.path.join(a.out, "phase_boundary.csv"), "w", newline="") as f:
@@ -196,9 +213,13 @@ def main(argv=None):
         w.writeheader()
         w.writerows(summary)
     zc = invert(summary)
-    with open(os.path.join(a.out, "phase_boundary.json"), "w") as f:
-        json.dump(dict(summary=summary, z_c=zc, seconds=time.perf_counter() - t0,
-                       args=vars(a)), f, indent=1, default=float)
+    jpath = os.path.join(a.out, "phase_boundary.json")
+    if seconds is None and os.path.exists(jpath):  # resummarized: keep the run's time
+        with open(jpath) as f:
+            seconds = json.load(f).get("seconds")
+    with open(jpath, "w") as f:
+        json.dump(dict(summary=summary, z_c=zc, seconds=seconds, args=vars(a)), f, indent=1,
+                  default=float)
     plot(summary, os.path.join(a.out, "phase_boundary.png"))
     print(f"\n{'W':>4} {'kappa':>7} {'z':>6} {'estimator':>12} {'gamma_c':>9} {'sem':>8} n")
     for s in summary:
@@ -207,7 +228,8 @@ def main(argv=None):
     print("\nz_c(gamma):")
     for k, v in zc.items():
         print(f"  {k}: " + "  ".join(f"gamma={g}: {z:.3f}" for g, z in v.items()))
-    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    if seconds:
+        print(f"\ntotal {seconds:.0f} s")
     return 0
 
 
