@@ -322,7 +322,11 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
         rows, pruned = run_file.rows, run_file.pruned
         last = rows[-1] if rows else {}
         if p.force_dependent:
-            r.relax()  # restores tensions (deterministic: same state, same solver start)
+            # the checkpoint holds the relaxed positions: their tensions are the rates' input
+            # (no relaxation here, so the solver starts afresh at the next event, as the
+            # uninterrupted run does after writing this checkpoint)
+            r.model = net.model()
+            r.tau = r.model.tensions(net.x.ravel())
     else:
         ss = np.random.SeedSequence(p.seed)
         net_ss, ev_ss = ss.spawn(2)
@@ -344,7 +348,9 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
         last = row
 
     bar = _progress(p, r, progress)
-    z_last_record = rows[-1]["z"] if rows else r.net.z
+    # z of the last relaxed record: the c = 0 record schedule continues from it on resume
+    relaxed_rows = [row for row in rows if row.get("relaxed")]
+    z_last_record = relaxed_rows[-1]["z"] if relaxed_rows else r.net.z
     stop = _stop_reason(p, r, last)
     try:
         while stop is None:

@@ -185,17 +185,42 @@ def test_hdf5_round_trip(tmp_path):
     assert net0.n_bonds == res.records["n_bonds"][0]
 
 
-def test_resume_from_checkpoint_gives_same_events(tmp_path):
-    full = sever(**SMALL, c=30.0, out=tmp_path / "full.h5", checkpoint_every=5)
+class _Abort(Exception):
+    pass
+
+
+@pytest.mark.parametrize("extra", [dict(c=30.0), dict(c=0.0, record_dz=0.05)],
+                         ids=["c=30", "c=0-sparse"])
+def test_resume_from_checkpoint_gives_same_events(tmp_path, extra):
+    full = sever(**SMALL, **extra, out=tmp_path / "full.h5", checkpoint_every=5)
     part = tmp_path / "part.h5"
-    sever(**SMALL, c=30.0, out=part, checkpoint_every=5, max_events=12)
-    res = sever(**SMALL, c=30.0, out=part, checkpoint_every=5, resume=True)
+
+    def crash(row):  # an interruption without a final record, as a kill
+        if row["event"] == 13:
+            raise _Abort
+
+    with pytest.raises(_Abort):
+        sever(**SMALL, **extra, out=part, checkpoint_every=5, callback=crash)
+    assert read_run(part)["n_checkpointed"] == 11  # rows 0..10: the checkpoint at event 10
+    res = sever(**SMALL, **extra, out=part, checkpoint_every=5, resume=True)
     a, b = full.records, res.records
     assert np.array_equal(a["severed"], b["severed"])
+    # the same rows were relaxed: the c = 0 record schedule continues across the resume
+    assert np.array_equal(a["relaxed"], b["relaxed"])
     assert np.allclose(a["t"], b["t"], rtol=1e-12)
-    # equal to the solver's precision (ftol = 1e-10 on forces of order 1e-2)
-    assert np.allclose(a["sigma_xy"], b["sigma_xy"], rtol=1e-9,
-                       atol=1e-9 * np.abs(a["sigma_xy"]).max())
+    # bit for bit: the solver's path does not depend on timing or on the interruption
+    for k in ("sigma_xy", "H_total", "nonaffinity"):
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+
+
+def test_continuing_a_finished_run_with_a_later_stop(tmp_path):
+    """A run that stopped cleanly (max_events) can be continued; its final record was
+    relaxed, so with c = 0 the continuation warm-starts from there (documented)."""
+    part = tmp_path / "part.h5"
+    sever(**SMALL, c=0.0, record_dz=0.05, out=part, checkpoint_every=5, max_events=12)
+    res = sever(**SMALL, c=0.0, record_dz=0.05, out=part, checkpoint_every=5, resume=True)
+    assert res.stop_reason.startswith(("z <= z_min", "nothing left"))
+    assert np.all(np.diff(res.records["event"]) == 1)
 
 
 def test_resume_after_sigkill(tmp_path):
