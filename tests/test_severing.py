@@ -252,10 +252,8 @@ def test_resume_after_sigkill(tmp_path):
                     "--resume"], check=True, capture_output=True)
     a, b = read_run(ref)["events"], read_run(killed)["events"]
     assert np.array_equal(a["severed"], b["severed"])
-    assert np.allclose(a["t"], b["t"], rtol=1e-12)
-    # equal to the solver's precision (ftol = 1e-10 on forces of order 1e-2)
-    assert np.allclose(a["sigma_xy"], b["sigma_xy"], rtol=1e-9,
-                       atol=1e-9 * np.abs(a["sigma_xy"]).max())
+    for k in ("t", "z", "sigma_xy", "H_total", "nonaffinity"):  # bit for bit
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
 
 
 @pytest.mark.parametrize("kw,name", [
