@@ -117,10 +117,9 @@ def main(argv=None):
             continue
         lab = f"c = {c:g} ({len(tabs)} runs)"
         band(ax[0, 0], *binned(tabs, "t", tedges, "sigma_xy"), label=lab)
-        allrows = [dict(zip(("t", "z", "relaxed"), (t["t"], t["z"], np.ones(len(t), int))))
-                   for t in tabs]
-        zt = [np.rec.fromarrays([r["t"], r["z"], r["relaxed"]], names="t,z,relaxed")
-              for r in allrows]
+        # z is known at every event, relaxed or not: bin all rows
+        zt = [np.rec.fromarrays([t["t"], t["z"], np.ones(len(t), int)], names="t,z,relaxed")
+              for t in tabs]
         band(ax[1, 0], *binned(zt, "t", tedges, "z"), label=lab)
         band(ax[0, 1], *binned(tabs, "z", zedges, "sigma_xy"), label=lab)
         band(ax[1, 1], *binned(tabs, "z", zedges, "bend_fraction"), label=lab)
