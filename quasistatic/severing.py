@@ -403,6 +403,8 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
                     callback(dict(row))
                 except StopIteration:
                     stop = "stopped by callback"
+                    if not row.get("relaxed") and r.net.n_bonds > 0:
+                        row.update(r.relax())  # the final record is always relaxed
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(z=f"{row['z']:.3f}", sigma=f"{row.get('sigma_xy', np.nan):.3g}",

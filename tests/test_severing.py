@@ -159,6 +159,10 @@ def test_callback_stop_gives_clean_final_record():
 
     res = sever(**SMALL, callback=cb)
     assert res.stop_reason == "stopped by callback" and len(res.records) == 4
+    seen.clear()
+    res = sever(**SMALL, record_every=10, callback=cb)  # c = 0: event 3 is no record point
+    assert len(res.records) == 4 and res.records["relaxed"][-1] == 1
+    assert np.isfinite(res.records["sigma_xy"][-1])
 
 
 # --------------------------------------------------------------------------------------
