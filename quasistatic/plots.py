@@ -24,6 +24,18 @@ def _relaxed(ev):
     return ev[ev["relaxed"] == 1]
 
 
+def _finish(plt, fig, ax0, title, out_dir, name, files):
+    """Legend, title, layout, write ``out_dir/name``, close, record the file name."""
+    ax0.legend(fontsize="small")
+    if title:
+        ax0.set_title(title, fontsize="small")
+    fig.tight_layout()
+    path = os.path.join(out_dir, name)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    files.append(path)
+
+
 def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None = None,
               title: str = "") -> list[str]:
     """Write the paper's panels for one or more runs.
@@ -50,14 +62,7 @@ def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None 
     ax[0].set_yscale("symlog", linthresh=1e-6)
     ax[1].set_ylabel("$z$")
     ax[1].set_xlabel(r"$t$ [$1/\alpha_0$]")
-    ax[0].legend(fontsize="small")
-    if title:
-        ax[0].set_title(title, fontsize="small")
-    fig.tight_layout()
-    f1 = os.path.join(out_dir, "sigma_z_vs_t.png")
-    fig.savefig(f1, dpi=120)
-    plt.close(fig)
-    files.append(f1)
+    _finish(plt, fig, ax[0], title, out_dir, "sigma_z_vs_t.png", files)
 
     fig, ax = plt.subplots(3, 1, figsize=(5, 8), sharex=True)
     for label, ev in runs:
@@ -75,14 +80,7 @@ def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None 
     if z_c is not None:
         for a in ax:
             a.axvline(z_c, color="k", lw=2)
-    ax[0].legend(fontsize="small")
-    if title:
-        ax[0].set_title(title, fontsize="small")
-    fig.tight_layout()
-    f2 = os.path.join(out_dir, "vs_z.png")
-    fig.savefig(f2, dpi=120)
-    plt.close(fig)
-    files.append(f2)
+    _finish(plt, fig, ax[0], title, out_dir, "vs_z.png", files)
     return files
 
 

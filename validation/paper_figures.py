@@ -101,6 +101,12 @@ def main(argv=None):
     plt = _plt()
     files = []
 
+    def save(fig, name):
+        fig.tight_layout()
+        files.append(os.path.join(a.out, name))
+        fig.savefig(files[-1], dpi=120)
+        plt.close(fig)
+
     # ---- figure 3
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
     tmax = 0
@@ -140,55 +146,40 @@ def main(argv=None):
     ax[0, 0].legend(fontsize="x-small")
     ax[0, 1].legend(fontsize="x-small")
     fig.suptitle(f"Fig. 3: W={W}, gamma={g3}, kappa={fig3_kappa:g}")
-    fig.tight_layout()
-    files.append(os.path.join(a.out, "fig3.png"))
-    fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
+    save(fig, "fig3.png")
+
+
+    def vs_z(ax_col, key_of, second, ylabel2, title):
+        """One column: sigma (top) and ``second`` (bottom) against z for every gamma."""
+        for g in gammas:
+            tabs = allruns.get(key_of(g), [])
+            if not tabs:
+                continue
+            band(ax_col[0], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
+            band(ax_col[1], *binned(tabs, "z", zedges, second), label=f"gamma={g}")
+        ax_col[0].set_yscale("log")
+        ax_col[0].set_title(title)
+        ax_col[0].set_ylabel(r"$\sigma_{xy}$")
+        ax_col[1].set_ylabel(ylabel2)
+        ax_col[1].set_xlabel("z")
+        for a_ in ax_col:
+            a_.invert_xaxis()
+        ax_col[0].legend(fontsize="x-small")
 
     # ---- figure 4
     fig, ax = plt.subplots(2, len(kappas), figsize=(5 * len(kappas), 7), squeeze=False)
     for j, kappa in enumerate(kappas):
-        for g in gammas:
-            tabs = allruns.get((W4, g, kappa, 0.0), [])
-            if not tabs:
-                continue
-            band(ax[0, j], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
-            band(ax[1, j], *binned(tabs, "z", zedges, "bend_fraction"), label=f"gamma={g}")
-        ax[0, j].set_yscale("log")
-        ax[0, j].set_title(f"c = 0, kappa = {kappa:g}, W = {W4}")
-        ax[1, j].set_xlabel("z")
-        ax[0, j].set_ylabel(r"$\sigma_{xy}$")
-        ax[1, j].set_ylabel(r"$H_b/H_t$")
-        for a_ in ax[:, j]:
-            a_.invert_xaxis()
-        ax[0, j].legend(fontsize="x-small")
-    fig.tight_layout()
-    files.append(os.path.join(a.out, "fig4.png"))
-    fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
+        vs_z(ax[:, j], lambda g: (W4, g, kappa, 0.0), "bend_fraction", r"$H_b/H_t$",
+             f"c = 0, kappa = {kappa:g}, W = {W4}")
+    save(fig, "fig4.png")
 
     # ---- figure 5
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
     for j, c in enumerate((-50.0, 50.0)):
-        for g in gammas:
-            tabs = allruns.get((W, g, fig3_kappa, c), [])
-            if not tabs:
-                continue
-            band(ax[0, j], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
-            band(ax[1, j], *binned(tabs, "z", zedges, "nonaffinity"), label=f"gamma={g}")
-        ax[0, j].set_title(f"c = {c:g}, kappa = {fig3_kappa:g}")
-        ax[0, j].set_yscale("log")
+        vs_z(ax[:, j], lambda g: (W, g, fig3_kappa, c), "nonaffinity", r"$\Gamma$",
+             f"c = {c:g}, kappa = {fig3_kappa:g}")
         ax[1, j].set_yscale("log")
-        ax[1, j].set_xlabel("z")
-        ax[0, j].set_ylabel(r"$\sigma_{xy}$")
-        ax[1, j].set_ylabel(r"$\Gamma$")
-        for a_ in ax[:, j]:
-            a_.invert_xaxis()
-        ax[0, j].legend(fontsize="x-small")
-    fig.tight_layout()
-    files.append(os.path.join(a.out, "fig5.png"))
-    fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
+    save(fig, "fig5.png")
     for f in files:
         print(f"wrote {f}")
     print(f"total {time.perf_counter() - t0:.0f} s")
