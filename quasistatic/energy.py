@@ -25,11 +25,23 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels as _kn
 from .lattice import Box
 
 # incidence of local bond vectors on local nodes: d = x_j - x_i ; (e1, e2) = (x_j - x_i, x_k - x_j)
 _STRETCH_INC = np.array([[-1.0, 1.0]])
 _BEND_INC = np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0]])
+
+
+# node-space blocks of the local Hessians, flat, for the numpy path of hessian_into: a bond's
+# (4, 4) block [[H, -H], [-H, H]] gathered from H's 4 entries, a triplet's (6, 6) block
+# P^T Hb P as one (16, 36) linear map of Hb's 16 entries
+_a, _b = np.divmod(np.arange(16), 4)
+_IDX_BOND = (_a % 2) * 2 + (_b % 2)
+_SIGN_BOND = np.where((_a < 2) == (_b < 2), 1.0, -1.0)
+del _a, _b
+_P_BEND = np.kron(_BEND_INC, np.eye(2))  # (4, 6)
+_Q_BEND = np.einsum("ar,bc->abrc", _P_BEND, _P_BEND).reshape(16, 36)
 
 
 # ---------------------------------------------------------------------------------------
@@ -188,11 +200,19 @@ class EnergyModel:
         self.used = used
         self.free = np.repeat(used, 2)
         self._set_shifts()
+        #: spring constants mu/l0 (M,), contiguous for the compiled kernels
+        self.k = np.ascontiguousarray(np.broadcast_to(self.mu / self.l0, self.l0.shape),
+                                      dtype=float)
+        self.kb = np.ascontiguousarray(self.kb, dtype=float)
+        self.phi0 = np.ascontiguousarray(self.phi0, dtype=float)
+        #: the compiled kernels are used when numba is installed (``fast=False``: numpy)
+        self.fast = _kn.AVAILABLE
 
     # -- geometry -------------------------------------------------------------------
     def _set_shifts(self):
-        self.shift = self.box.shifts(self.images)
-        self.trip_shift = self.box.shifts(self.trip_images.reshape(-1, 2)).reshape(-1, 2, 2)
+        self.shift = np.ascontiguousarray(self.box.shifts(self.images), dtype=float)
+        self.trip_shift = np.ascontiguousarray(
+            self.box.shifts(self.trip_images.reshape(-1, 2)).reshape(-1, 2, 2), dtype=float)
         Ly = self.box.Ly
         # d(shift)/d(gamma) = (ny*Ly, 0)
         self.dshift = np.stack([self.images[:, 1] * Ly, np.zeros(len(self.images))], 1)
@@ -237,8 +257,18 @@ class EnergyModel:
         return d, s, vec, b
 
     # -- energies -------------------------------------------------------------------
+    def _pos(self, x):
+        return np.ascontiguousarray(np.reshape(x, (-1, 2)), dtype=float)
+
     def energy_terms(self, x):
         """Per-bond stretching energies (M,) and per-triplet bending energies (T,)."""
+        if self.fast:
+            p = self._pos(x)
+            es = _kn.stretch_energies(p, self.bonds, self.shift, self.l0, self.k,
+                                      np.empty(len(self.bonds)))
+            eb = _kn.bend_energies(p, self.triplets, self.trip_shift, self.phi0, self.kb,
+                                   np.empty(len(self.triplets)))
+            return es, eb
         _, s, _, b = self._terms(x, hessian=False)
         return s[0], (b[0] if b is not None else np.zeros(0))
 
@@ -260,6 +290,8 @@ class EnergyModel:
     # -- derivatives ----------------------------------------------------------------
     def gradient(self, x) -> np.ndarray:
         """dH/dx, flat (2N,) (the negative of the force)."""
+        if self.fast:
+            return self.energy_gradient(x)[1]
         _, s, _, b = self._terms(x, hessian=False)
         g = _assemble_vector(self.bonds, _STRETCH_INC, s[1], self.n_dof)
         if b is not None:
@@ -268,6 +300,8 @@ class EnergyModel:
 
     def energy_gradient(self, x):
         """``(H, dH/dx)`` from one evaluation of the terms."""
+        if self.fast:
+            return self.energy_gradient_into(x, np.empty(self.n_dof))
         _, s, _, b = self._terms(x, hessian=False)
         g = _assemble_vector(self.bonds, _STRETCH_INC, s[1], self.n_dof)
         e = float(s[0].sum())
@@ -275,6 +309,109 @@ class EnergyModel:
             g += _assemble_vector(self.triplets, _BEND_INC, b[1], self.n_dof)
             e += float(b[0].sum())
         return e, g
+
+    def energy_gradient_into(self, x, out):
+        """``(H, out)`` with ``out`` (2N,) overwritten by dH/dx (no allocation; compiled)."""
+        p = self._pos(x)
+        out[:] = 0.0
+        e = _kn.stretch_energy_grad(p, self.bonds, self.shift, self.l0, self.k, out)
+        if len(self.triplets):
+            e += _kn.bend_energy_grad(p, self.triplets, self.trip_shift, self.phi0, self.kb, out)
+        return float(e), out
+
+    # -- the problem interface of the solvers: terms, their DOFs, Hessian values -------
+    def term_dofs(self):
+        """DOF indices of every term, per family: ``((M, 4) bonds, (T, 6) triplets)``,
+        in the local order of :meth:`hessian_into` (interleaved x, y per node)."""
+        def dofs(nodes):
+            return (2 * nodes[:, :, None] + np.arange(2)).reshape(len(nodes), 2 * nodes.shape[1])
+        return dofs(self.bonds), dofs(self.triplets)
+
+    def term_keys(self):
+        """An int64 key per term (nodes and image offsets), per family, so that a solver
+        can find the terms of a later topology (bonds cut) in its old sparsity pattern;
+        ``None`` when the indices are too large to encode."""
+        N = self.n_nodes
+        img, timg = self.images, self.trip_images.reshape(-1, 4)
+        if (img.size and np.abs(img).max() > 2) or (timg.size and np.abs(timg).max() > 2):
+            return None
+        if N ** 3 * 625 >= 2 ** 62:
+            return None
+        b, t = self.bonds, self.triplets
+        bk = (b[:, 0] * N + b[:, 1]) * 25 + (img[:, 0] + 2) * 5 + (img[:, 1] + 2)
+        tc = (((timg[:, 0] + 2) * 5 + timg[:, 1] + 2) * 5 + timg[:, 2] + 2) * 5 + timg[:, 3] + 2
+        tk = ((t[:, 0] * N + t[:, 1]) * N + t[:, 2]) * 625 + tc
+        return bk, tk
+
+    def hessian_into(self, x, data, slots, psd=False):
+        """Add the local node-space Hessians of all terms to ``data`` at ``slots``.
+
+        ``slots`` = ``(slots_bonds (M, 16), slots_triplets (T, 36))`` int64, row-major local
+        entries in the order of :meth:`term_dofs` (< 0: not stored).  ``psd`` drops the
+        negative geometric term of compressed bonds and the second-order bending term.
+        """
+        sb, st = slots
+        if self.fast:
+            p = self._pos(x)
+            _kn.stretch_hessian_into(p, self.bonds, self.shift, self.l0, self.k, psd, sb, data)
+            if len(self.triplets):
+                _kn.bend_hessian_into(p, self.triplets, self.trip_shift, self.phi0, self.kb,
+                                      psd, st, data)
+            return data
+        Hs = stretch_local(self.bond_vectors(x), self.l0, self.mu, hessian=True, psd=psd)[2]
+        vb = (Hs.reshape(-1, 4)[:, _IDX_BOND] * _SIGN_BOND).ravel()
+        fb = sb.ravel()
+        keep = fb >= 0
+        data += np.bincount(fb[keep], weights=vb[keep], minlength=len(data))
+        if len(self.triplets):
+            e1, e2 = self.triplet_vectors(x)
+            Hb = bend_local(e1, e2, self.phi0, self.kb, hessian=True, psd=psd)[2]
+            vt = (Hb.reshape(-1, 16) @ _Q_BEND).ravel()
+            ft = st.ravel()
+            keep = ft >= 0
+            data += np.bincount(ft[keep], weights=vt[keep], minlength=len(data))
+        return data
+
+    def residuals(self, x):
+        """Least-squares residuals, ``H = sum r^2 / 2``: ``sqrt(mu/l0) (l - l0)`` per bond
+        then ``sqrt(kb) (phi - phi0)`` per triplet, flat (M + T,)."""
+        M = len(self.bonds)
+        out = np.empty(M + len(self.triplets))
+        if self.fast:
+            p = self._pos(x)
+            _kn.stretch_residuals(p, self.bonds, self.shift, self.l0, self.k, out[:M])
+            _kn.bend_residuals(p, self.triplets, self.trip_shift, self.phi0, self.kb, out[M:])
+            return out
+        d = self.bond_vectors(x)
+        out[:M] = np.sqrt(self.k) * (np.sqrt(np.einsum("ij,ij->i", d, d)) - self.l0)
+        if len(self.triplets):
+            e1, e2 = self.triplet_vectors(x)
+            dphi = turning_angle(e1, e2) - self.phi0
+            out[M:] = np.sqrt(self.kb) * ((dphi + np.pi) % (2.0 * np.pi) - np.pi)
+        return out
+
+    def residual_jtw(self, x, w):
+        """``J^T w`` (2N,) for weights ``w`` (M + T,) on :meth:`residuals`: the gradient
+        of ``sum_i w_i r_i(x)``."""
+        M = len(self.bonds)
+        out = np.zeros(self.n_dof)
+        if self.fast:
+            p = self._pos(x)
+            _kn.stretch_residual_jtw(p, self.bonds, self.shift, self.k,
+                                     np.ascontiguousarray(w[:M]), out)
+            _kn.bend_residual_jtw(p, self.triplets, self.trip_shift, self.kb,
+                                  np.ascontiguousarray(w[M:]), out)
+            return out
+        d = self.bond_vectors(x)
+        l = np.sqrt(np.einsum("ij,ij->i", d, d))
+        gb = (w[:M] * np.sqrt(self.k) / l)[:, None] * d
+        out += _assemble_vector(self.bonds, _STRETCH_INC, gb[:, None, :], self.n_dof)
+        if len(self.triplets):
+            e1, e2 = self.triplet_vectors(x)
+            J = np.concatenate([-_angle_grad(e1), _angle_grad(e2)], axis=1)
+            gt = ((w[M:] * np.sqrt(self.kb))[:, None] * J).reshape(-1, 2, 2)
+            out += _assemble_vector(self.triplets, _BEND_INC, gt, self.n_dof)
+        return out
 
     def hessian(self, x, psd=False, pad_frozen=True) -> sp.csr_matrix:
         """Exact sparse Hessian d2H/dx2 (2N, 2N) as CSR.

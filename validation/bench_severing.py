@@ -1,17 +1,25 @@
-"""Severing throughput: events per second at W = 32 and 64 for c = -50, 0, +50, and the
-time split (relaxation, pruning, bookkeeping, I/O).
+"""What a severing run costs, end to end: full runs z 3.6 -> 2.4 and the distribution of the
+per-event cost (issue 10, item 1).
 
-    python validation/bench_severing.py               # a fixed number of events per case
-    python validation/bench_severing.py --full        # the issue's goal runs, z 3.6 -> 2.4
+    python validation/bench_severing.py                        # W = 32 and 64, c = -50, 0, +50
+    python validation/bench_severing.py --W 128 --c -50 --max-events 300
+    python validation/bench_severing.py --W 32 --c 0 --csv out.csv --append
 
-Without --full each case runs ``--events`` events from z0 = 3.6 (c = 0 relaxes at records
-every ``(z0 - z_min)/100`` in z, as the CLI default) and the time of a full run to z = 2.4 is
-*estimated* as (cold start) + (events of a full run) / (events per second after the cold
-start), the number of events of a full
-run being measured cheaply from a c = 0 run at gamma = 0 (no solve).  Ratios between cases are
-taken in the same run; absolute times depend on the machine's load.
+Scene: z0 = 3.6 -> z_min = 2.4, gamma = 0.2, kappa = 1e-5, seed 1, ftol = 1e-10 (the package's
+defaults otherwise); c = 0 relaxes at 100 records (every 0.012 in z), c != 0 after every
+event.  Every run is timed end to end (network generation, cold start, all events, HDF5
+record); nothing is extrapolated, except that ``--max-events`` cuts a run short and is then
+reported as such.  Per relaxation (the cold start excluded) it reports the distribution of
+wall time, Newton/LM steps and factorisations (median, p90, p99, max, mean), and the share of
+the run's relaxation time spent in its slowest 10 % of events: a run costs the mean event,
+and the mean is set by the tail.  With several W the cost exponents in the number of nodes
+(mean event, full run) are printed, from this one run.  Times depend on the machine's load;
+ratios between cases of one run are comparable.
 """
+from __future__ import annotations
+
 import argparse
+import csv
 import os
 import tempfile
 import time
@@ -19,66 +27,119 @@ import time
 import numpy as np
 
 import quasistatic as qs
+import quasistatic.solvers as solvers
 
 
-def run_case(W, c, events, full, tmp):
+class _Recorder:
+    """Wraps ``quasistatic.solvers.relax`` to log every relaxation's counts and time."""
+
+    def __init__(self):
+        self.rows = []
+        self._orig = solvers.relax
+
+    def __enter__(self):
+        def relax(*a, **k):
+            t0 = time.perf_counter()
+            r = self._orig(*a, **k)
+            self.rows.append((time.perf_counter() - t0, int(r.nit), int(r.n_setups),
+                              bool(r.success)))
+            return r
+        solvers.relax = relax
+        return self
+
+    def __exit__(self, *exc):
+        solvers.relax = self._orig
+
+
+def _dist(v):
+    v = np.asarray(v, float)
+    if len(v) == 0:
+        return dict(median=np.nan, p90=np.nan, p99=np.nan, max=np.nan, mean=np.nan)
+    return dict(median=float(np.median(v)), p90=float(np.percentile(v, 90)),
+                p99=float(np.percentile(v, 99)), max=float(v.max()), mean=float(v.mean()))
+
+
+def run_case(W, c, max_events, tmp, seed=1):
     out = os.path.join(tmp, f"bench_W{W}_c{c:g}.h5")
-    kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=1, on_fail="flag")
+    kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag")
     if c == 0:
         kw["record_dz"] = (3.6 - 2.4) / 100
-    if not full:
-        kw["max_events"] = events
-    t0 = time.perf_counter()
-    res = qs.sever(**kw, out=out, progress=False)
-    wall = time.perf_counter() - t0
-    n = len(res.records) - 1
+    if max_events:
+        kw["max_events"] = max_events
+    with _Recorder() as rec:
+        t0 = time.perf_counter()
+        res = qs.sever(**kw, out=out, progress=False)
+        wall = time.perf_counter() - t0
     ev = res.records
+    rows = rec.rows
+    # the first relaxation is the cold start (affine state); a warm event that retries by
+    # continuation makes two relax calls, counted here as two relaxations
+    cold = rows[0][0] if rows else np.nan
+    warm = np.array(rows[1:], dtype=float).reshape(-1, 4)
+    t, nit, nset = warm[:, 0], warm[:, 1], warm[:, 2]
+    s = np.sort(t)[::-1]
+    top = s[: max(1, len(s) // 10)].sum() / s.sum() if len(s) else np.nan
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-    cold = float(ev["relax_time"][0])  # the initial relaxation from the affine state
-    return dict(W=W, c=c, events=n, wall=wall, cold=cold, rate=n / max(wall - cold, 1e-9),
-                unconverged=unconv,
-                **{k: res.timings.get(k, 0.0) for k in ("relax", "prune", "bookkeeping", "io")},
-                z_end=float(ev["z"][-1]))
-
-
-def events_to_zmin(W):
-    r = qs.sever(W=W, z0=3.6, gamma=0.0, kappa=1e-5, c=0.0, z_min=2.4, seed=1,
-                 record_every=10**9, progress=False)
-    return len(r.records) - 1
+    return dict(W=W, c=c, events=len(ev) - 1, relaxations=len(t), wall_s=wall, cold_s=cold,
+                relax_s=float(t.sum()), finished=res.stop_reason.startswith("z <=")
+                or res.stop_reason.startswith("nothing"), stop=res.stop_reason,
+                z_end=float(ev["z"][-1]), unconverged=unconv, top10_share=float(top),
+                **{f"t_{k}": v for k, v in _dist(t).items()},
+                **{f"steps_{k}": v for k, v in _dist(nit).items()},
+                **{f"fact_{k}": v for k, v in _dist(nset).items()},
+                n_nodes=int(res.network.lattice.n_nodes))
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--c", type=float, nargs="+", default=[-50.0, 0.0, 50.0])
-    ap.add_argument("--events", type=int, default=40, help="events per case (default 40)")
-    ap.add_argument("--full", action="store_true", help="run every case to z = 2.4")
+    ap.add_argument("--max-events", type=int, default=0,
+                    help="stop each run after this many events (0: run to z = 2.4)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--csv", help="write (or with --append, add) the results to this CSV")
+    ap.add_argument("--append", action="store_true")
     a = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for W in a.W:
-            n_full = events_to_zmin(W)
             for c in a.c:
-                r = run_case(W, c, a.events, a.full, tmp)
-                r["n_full"] = n_full
-                r["est_full_s"] = r["wall"] if a.full else r["cold"] + n_full / r["rate"]
+                r = run_case(W, c, a.max_events, tmp, seed=a.seed)
                 rows.append(r)
-                print(f"W={W} c={c:g}: {r['events']} events in {r['wall']:.1f} s", flush=True)
-    print(f"\n{'W':>3} {'c':>5} {'events':>6} {'cold(s)':>8} {'ev/s':>7} {'relax%':>7} "
-          f"{'prune%':>7} {'book%':>6} {'io%':>5} {'unconv':>6} {'full run (s)':>13}")
+                print(f"W={W} c={c:g}: {r['events']} events, {r['relaxations']} relaxations, "
+                      f"{r['wall_s']:.1f} s end to end ({r['stop']})", flush=True)
+                if a.csv:
+                    new = not (a.append or rows[:-1]) or not os.path.exists(a.csv)
+                    with open(a.csv, "w" if new else "a", newline="") as f:
+                        w = csv.DictWriter(f, fieldnames=list(r))
+                        if new:
+                            w.writeheader()
+                        w.writerow(r)
+    print(f"\n{'W':>4} {'c':>5} {'events':>6} {'wall s':>8} {'cold s':>7} | per relaxation: "
+          f"{'t med':>6} {'p90':>6} {'p99':>6} {'max':>6} {'mean':>6} | steps med/p90/p99/max "
+          f"| fact. med/p90/p99/max | top10%")
     for r in rows:
-        tot = r["wall"]
-        est = "" if a.full else " (est.)"
-        print(f"{r['W']:>3} {r['c']:>5.0f} {r['events']:>6} {r['cold']:>8.1f} {r['rate']:>7.2f} "
-              f"{100 * r['relax'] / tot:>7.1f} {100 * r['prune'] / tot:>7.1f} "
-              f"{100 * r['bookkeeping'] / tot:>6.1f} {100 * r['io'] / tot:>5.1f} "
-              f"{r['unconverged']:>6} {r['est_full_s']:>8.0f}{est}")
-    base = {r["W"]: r for r in rows if r["c"] == 0}
-    print("\nratios to c = 0 at the same W (events per second):")
+        print(f"{r['W']:>4} {r['c']:>5.0f} {r['events']:>6} {r['wall_s']:>8.1f} {r['cold_s']:>7.1f} |"
+              f"                 {r['t_median']:>6.3f} {r['t_p90']:>6.3f} {r['t_p99']:>6.3f} "
+              f"{r['t_max']:>6.2f} {r['t_mean']:>6.3f} | {r['steps_median']:.0f}/"
+              f"{r['steps_p90']:.0f}/{r['steps_p99']:.0f}/{r['steps_max']:.0f} | "
+              f"{r['fact_median']:.0f}/{r['fact_p90']:.0f}/{r['fact_p99']:.0f}/"
+              f"{r['fact_max']:.0f} | {100 * r['top10_share']:.0f} %"
+              + ("" if r["finished"] else f"  (cut short: {r['stop']})"))
+    by = {}
     for r in rows:
-        if r["c"] != 0 and r["W"] in base:
-            print(f"  W={r['W']} c={r['c']:g}: {r['rate'] / base[r['W']]['rate']:.3f}")
-    print("goals: W=64 c=-50 full run < 300 s; W=64 c=0 (100 records) < 60 s")
+        by.setdefault(r["c"], []).append(r)
+    for c, rs in by.items():
+        rs = sorted(rs, key=lambda r: r["n_nodes"])
+        for r0, r1 in zip(rs, rs[1:]):
+            ln = np.log(r1["n_nodes"] / r0["n_nodes"])
+            e_ev = np.log(r1["t_mean"] / r0["t_mean"]) / ln
+            msg = f"c={c:g}: W {r0['W']} -> {r1['W']}: mean event ~ N^{e_ev:.2f}"
+            if r0["finished"] and r1["finished"]:
+                msg += f", full run ~ N^{np.log(r1['wall_s'] / r0['wall_s']) / ln:.2f}"
+            print(msg)
+    print("goals (issue 10): W=64 c=-50 and c=+50 full runs <= 300 s, c=0 (100 records) <= 60 s; "
+          "W=128 c=-50 full run <= 3600 s")
 
 
 if __name__ == "__main__":

@@ -3,60 +3,32 @@
 The solvers work on the *reduced* system: the free DOFs minus the two DOFs of one pinned
 node (pinning one node removes the two exact translation zero modes of the periodic box
 without a projection).  :class:`HessianAssembler` builds the CSR sparsity pattern of that
-reduced matrix once, with a precomputed scatter index for every local Hessian entry, so
-that each later assembly is a few vectorised numpy passes plus one ``bincount`` (about 4x
-faster than a COO -> CSR conversion per call).  The pattern is kept across models whose
+reduced matrix once, with a precomputed scatter slot for every local Hessian entry, so that
+each later assembly is one pass of the problem's own kernel into the CSR data (about 4x
+faster than a COO -> CSR conversion per call).  The pattern is kept across problems whose
 terms are a subset of the old ones (a bond cut): entries of removed terms stay as explicit
 zeros, which keeps the factorisation ordering valid.
 
-The fast path uses the public pieces of :class:`quasistatic.energy.EnergyModel`
-(``bond_vectors``, ``triplet_vectors``, ``l0``, ``mu``, ``phi0``, ``kb``, ``bonds``,
-``triplets`` and the pure local functions ``stretch_local`` / ``bend_local``).  Any other
-problem object falls back to slicing ``model.hessian(x, psd, pad_frozen=True)``.
+The solver knows no physics: the fast path needs only the problem interface
+
+* ``term_dofs()``: per family of terms, a (T_k, n_k) array of the DOFs each term touches;
+* ``term_keys()``: per family, an int64 key per term (or None), to find the terms of a later
+  problem in this pattern;
+* ``hessian_into(x, data, slots, psd)``: add each term's local (n_k, n_k) Hessian, row major,
+  to ``data`` at ``slots`` (T_k, n_k^2) (entries < 0 not stored).
+
+Any other problem falls back to slicing ``model.hessian(x, psd, pad_frozen=True)``.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..energy import bend_local, stretch_local
-
-# node-space incidence of a triplet's two bond vectors: (e1, e2) = (xj - xi, xk - xj)
-_P_BEND = np.kron(np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0]]), np.eye(2))  # (4, 6)
-# the (6, 6) node-space block P^T Hb P, flat, as one (16, 36) linear map of Hb's 16 entries
-# (one small matrix product per assembly instead of a batched triple product)
-_Q_BEND = np.einsum("ar,bc->abrc", _P_BEND, _P_BEND).reshape(16, 36)
-# the (4, 4) node-space block of a bond, [[H, -H], [-H, H]], gathered from H's 4 entries
-_a, _b = np.divmod(np.arange(16), 4)
-_IDX_BOND = (_a % 2) * 2 + (_b % 2)
-_SIGN_BOND = np.where((_a < 2) == (_b < 2), 1.0, -1.0)
-del _a, _b
-
-_FAST_ATTRS = ("bond_vectors", "triplet_vectors", "l0", "mu", "phi0", "kb", "bonds",
-               "triplets")
+_FAST_ATTRS = ("term_dofs", "term_keys", "hessian_into")
 
 
 def supports_fast(model) -> bool:
     return all(hasattr(model, a) for a in _FAST_ATTRS)
-
-
-def _term_keys(model):
-    """An integer key per bond and per triplet (nodes and periodic images), or (None, None)
-    when the images are too large to encode (then the pattern is rebuilt, not looked up)."""
-    N = int(model.n_dof) // 2
-    bonds = np.asarray(model.bonds, np.int64)
-    img = np.asarray(getattr(model, "images", np.zeros((len(bonds), 2))), np.int64)
-    trip = np.asarray(model.triplets, np.int64).reshape(-1, 3)
-    timg = np.asarray(getattr(model, "trip_images", np.zeros((len(trip), 2, 2))),
-                      np.int64).reshape(-1, 4)
-    if (img.size and np.abs(img).max() > 2) or (timg.size and np.abs(timg).max() > 2):
-        return None, None
-    bk = (bonds[:, 0] * N + bonds[:, 1]) * 25 + (img[:, 0] + 2) * 5 + (img[:, 1] + 2)
-    if N ** 3 * 625 >= 2 ** 62:
-        return None, None
-    tcode = (((timg[:, 0] + 2) * 5 + timg[:, 1] + 2) * 5 + timg[:, 2] + 2) * 5 + timg[:, 3] + 2
-    tk = ((trip[:, 0] * N + trip[:, 1]) * N + trip[:, 2]) * 625 + tcode
-    return bk, tk
 
 
 def _lookup(keys, order, query):
@@ -69,11 +41,6 @@ def _lookup(keys, order, query):
     pos = np.minimum(np.searchsorted(keys, query, sorter=order), len(keys) - 1)
     idx = order[pos]
     return idx if np.array_equal(keys[idx], query) else None
-
-
-def _term_dofs(nodes):
-    """(T, V) node indices -> (T, 2V) interleaved DOF indices."""
-    return (2 * nodes[:, :, None] + np.arange(2)).reshape(len(nodes), 2 * nodes.shape[1])
 
 
 class HessianAssembler:
@@ -102,26 +69,28 @@ class HessianAssembler:
         self.reused = False
         if not self.fast:
             return
-        bkeys, tkeys = _term_keys(model)
-        if (prev is not None and prev.fast and prev.n == n and bkeys is not None
-                and prev.bkeys is not None and np.array_equal(prev.dofs, self.dofs)):
-            ib = _lookup(prev.bkeys, prev.border, bkeys)
-            it = _lookup(prev.tkeys, prev.torder, tkeys)
-            if ib is not None and it is not None:
+        keys = model.term_keys()
+        fam_dofs = model.term_dofs()
+        if (prev is not None and prev.fast and prev.n == n and keys is not None
+                and prev.tkeys is not None and len(prev.tkeys) == len(keys)
+                and np.array_equal(prev.dofs, self.dofs)):
+            found = [_lookup(pk, po, k) for pk, po, k in zip(prev.tkeys, prev.torder, keys)]
+            if all(f is not None for f in found):
                 # every term was in the previous pattern (a bond cut only removes terms):
                 # take its scatter slots, no search over the matrix entries
                 self.keys, self.indptr, self.indices = prev.keys, prev.indptr, prev.indices
                 self.diag_slot = prev.diag_slot
-                self._set_terms(prev.slot_b[ib], prev.slot_t[it], bkeys, tkeys)
+                self._set_terms([ps[f] for ps, f in zip(prev.slots, found)], keys)
                 self.reused = True
                 return
-        ds = red[_term_dofs(np.asarray(model.bonds))]
-        dt = red[_term_dofs(np.asarray(model.triplets).reshape(-1, 3))]
-        r_b, c_b = np.repeat(ds, 4, axis=1), np.tile(ds, (1, 4))  # (M, 16)
-        r_t, c_t = np.repeat(dt, 6, axis=1), np.tile(dt, (1, 6))  # (T, 36)
-        key_b = np.where((r_b >= 0) & (c_b >= 0), r_b * n + c_b, -1)
-        key_t = np.where((r_t >= 0) & (c_t >= 0), r_t * n + c_t, -1)
-        allk = np.concatenate([key_b.ravel(), key_t.ravel()])
+        flat, shapes = [], []
+        for d in fam_dofs:
+            rd = red[d]  # (T, v) reduced indices, -1 where removed
+            v = rd.shape[1]
+            r, c = np.repeat(rd, v, axis=1), np.tile(rd, (1, v))  # (T, v*v) row major
+            flat.append(np.where((r >= 0) & (c >= 0), r * n + c, -1).ravel())
+            shapes.append((rd.shape[0], v * v))
+        allk = np.concatenate(flat) if flat else np.zeros(0, np.int64)
         kept = allk >= 0
         diag = np.arange(n, dtype=np.int64) * (n + 1)
         uniq, inv = np.unique(np.concatenate([allk[kept], diag]), return_inverse=True)
@@ -132,19 +101,19 @@ class HessianAssembler:
         rows = uniq // n
         self.indices = (uniq % n).astype(np.int32)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))]).astype(np.int32)
-        self._set_terms(slot[: key_b.size].reshape(-1, 16), slot[key_b.size:].reshape(-1, 36),
-                        bkeys, tkeys)
+        slots, o = [], 0
+        for shp in shapes:
+            slots.append(slot[o:o + shp[0] * shp[1]].reshape(shp))
+            o += shp[0] * shp[1]
+        self._set_terms(slots, keys)
 
-    def _set_terms(self, slot_b, slot_t, bkeys, tkeys):
-        """Per-term scatter slots ((M, 16), (T, 36); -1 where an entry touches a removed
-        DOF) and the flat kept-entry index and slot arrays used by ``__call__``."""
-        self.slot_b, self.slot_t = slot_b, slot_t
-        fb, ft = slot_b.ravel(), slot_t.ravel()
-        self.keep_b, self.keep_t = np.flatnonzero(fb >= 0), np.flatnonzero(ft >= 0)
-        self.slots_b, self.slots_t = fb[self.keep_b], ft[self.keep_t]
-        self.bkeys, self.tkeys = bkeys, tkeys
-        if bkeys is not None:
-            self.border, self.torder = np.argsort(bkeys), np.argsort(tkeys)
+    def _set_terms(self, slots, keys):
+        """Per-family scatter slots ((T_k, n_k^2); -1 where an entry touches a removed DOF)
+        and the sorted keys used to find them again."""
+        self.slots = tuple(np.ascontiguousarray(s, dtype=np.int64) for s in slots)
+        self.tkeys = keys
+        if keys is not None:
+            self.torder = [np.argsort(k) for k in keys]
 
     @property
     def nnz(self):
@@ -158,16 +127,8 @@ class HessianAssembler:
             if shift:
                 H = H + shift * sp.eye(self.n, format="csr")
             return H.tocsr()
-        nk = len(self.keys)
-        Hs = stretch_local(model.bond_vectors(x), model.l0, model.mu, hessian=True, psd=psd)[2]
-        vb = (Hs.reshape(-1, 4)[:, _IDX_BOND] * _SIGN_BOND).ravel()
-        # astype: bincount of no entries is integer
-        data = np.bincount(self.slots_b, weights=vb[self.keep_b], minlength=nk).astype(float)
-        if len(model.triplets):
-            e1, e2 = model.triplet_vectors(x)
-            Hb = bend_local(e1, e2, model.phi0, model.kb, hessian=True, psd=psd)[2]
-            vt = (Hb.reshape(-1, 16) @ _Q_BEND).ravel()
-            data += np.bincount(self.slots_t, weights=vt[self.keep_t], minlength=nk)
+        data = np.zeros(len(self.keys))
+        model.hessian_into(x, data, self.slots, psd=psd)
         data[self.diag_slot] += self.pad + shift
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 

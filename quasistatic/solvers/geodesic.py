@@ -33,7 +33,6 @@ import numpy as np
 
 from . import precond as pc
 from .assembly import add_diag, inf_norm
-from ..energy import turning_angle
 
 
 def _pcg(matvec, b, msolve, tol, maxiter):
@@ -66,53 +65,13 @@ def _pcg(matvec, b, msolve, tol, maxiter):
     return x, maxiter, False
 
 
-def _residual_parts(model, x):
-    """Least-squares residuals r_b = sqrt(mu/l0)(l - l0), r_t = sqrt(kb) (phi - phi0)."""
-    d = model.bond_vectors(x)
-    l = np.sqrt(np.einsum("ij,ij->i", d, d))
-    rb = np.sqrt(model.mu / model.l0) * (l - model.l0)
-    if len(model.triplets):
-        e1, e2 = model.triplet_vectors(x)
-        dphi = turning_angle(e1, e2) - model.phi0
-        dphi = (dphi + np.pi) % (2.0 * np.pi) - np.pi
-        rt = np.sqrt(model.kb) * dphi
-    else:
-        rt = np.zeros(0)
-    return rb, rt
-
-
-def residual_jtw(model, x, wb, wt):
-    """``J^T w`` for residual weights ``(wb, wt)``: the gradient of ``sum w_i r_i``."""
-    d = model.bond_vectors(x)
-    l = np.sqrt(np.einsum("ij,ij->i", d, d))
-    gb = (wb * np.sqrt(model.mu / model.l0) / l)[:, None] * d  # d r_b / d(d)
-    out = np.zeros(model.n_dof)
-    b = np.asarray(model.bonds)
-    for k in range(2):
-        out += np.bincount(2 * b[:, 1] + k, weights=gb[:, k], minlength=model.n_dof)
-        out -= np.bincount(2 * b[:, 0] + k, weights=gb[:, k], minlength=model.n_dof)
-    if len(model.triplets):
-        e1, e2 = model.triplet_vectors(x)
-        w = wt * np.sqrt(model.kb)
-        a1 = (w / np.einsum("ij,ij->i", e1, e1))[:, None] * np.stack([-e1[:, 1], e1[:, 0]], 1)
-        a2 = (w / np.einsum("ij,ij->i", e2, e2))[:, None] * np.stack([-e2[:, 1], e2[:, 0]], 1)
-        # dphi/de1 = -a(e1), dphi/de2 = a(e2); e1 = xj - xi, e2 = xk - xj
-        t = np.asarray(model.triplets)
-        for k in range(2):
-            out += np.bincount(2 * t[:, 0] + k, weights=a1[:, k], minlength=model.n_dof)
-            out -= np.bincount(2 * t[:, 1] + k, weights=a1[:, k] + a2[:, k], minlength=model.n_dof)
-            out += np.bincount(2 * t[:, 2] + k, weights=a2[:, k], minlength=model.n_dof)
-    return out
-
-
 def residual_accel(model, x, step, h):
-    """``J^T r''[p, p]`` by a central second difference of the residuals along ``step``."""
-    rb0, rt0 = _residual_parts(model, x)
-    rbp, rtp = _residual_parts(model, x + h * step)
-    rbm, rtm = _residual_parts(model, x - h * step)
-    wb = (rbp - 2.0 * rb0 + rbm) / (h * h)
-    wt = (rtp - 2.0 * rt0 + rtm) / (h * h)
-    return residual_jtw(model, x, wb, wt)
+    """``J^T r''[p, p]`` by a central second difference of the problem's least-squares
+    residuals (``model.residuals``, ``model.residual_jtw``) along ``step``."""
+    r0 = model.residuals(x)
+    rp = model.residuals(x + h * step)
+    rm = model.residuals(x - h * step)
+    return model.residual_jtw(x, (rp - 2.0 * r0 + rm) / (h * h))
 
 
 # The previous policy of this phase (refactor when a PCG solve, step or acceleration,
@@ -121,7 +80,7 @@ def residual_accel(model, x, step, h):
 # benchmark comparison (``geo_options=dict(policy="legacy")``).
 LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.3,
               lam_jump=0.0, sticky_psd=False, acc_counts=True, reuse_ratio=0.0,
-              lam_floor_tau=0.0, exact_retry=False)
+              lam_floor_tau=0.0, exact_retry=False, shift_tries=0)
 
 # The default policy (measured in docs/performance.md, "factor reuse"): a stale factor is
 # kept as the PCG preconditioner while a step solve needs at most ``cg_next`` iterations;
@@ -133,14 +92,14 @@ LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=
 # factor, was measured slower and stays off.)
 DEFAULT = dict(cg_refactor=8, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
                lam_jump=1.0, sticky_psd=False, acc_counts=False, reuse_ratio=0.3,
-               lam_floor_tau=0.5, exact_retry=True)
+               lam_floor_tau=0.5, exact_retry=True, shift_tries=3)
 
 
 def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, timer,
                 alpha=0.75, h=0.1, probe=1e-3, lam0=1e-3, lam_min=1e-12, lam_max=1e4,
                 lam_up=4.0, lam_down=None, cg_refactor=None, cg_next=None, cg_tol=None,
                 cg_tol_acc=None, lam_jump=None, sticky_psd=None, acc_counts=None, reuse_ratio=None,
-                lam_floor_tau=None, exact_retry=None, policy="default",
+                lam_floor_tau=None, exact_retry=None, shift_tries=None, policy="default",
                 maxstep=0.3, max_reject=12, shrink_min=0.05, accel=True, form="residual",
                 callback=None, verbose=False, curvature_tol=1e-10):
     """Run LM + geodesic acceleration from ``x`` until ``max|f| < ftol``; see module doc.
@@ -159,14 +118,17 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
     for k, v in dict(cg_refactor=cg_refactor, cg_next=cg_next, cg_tol=cg_tol,
                      cg_tol_acc=cg_tol_acc, lam_down=lam_down, lam_jump=lam_jump,
                      sticky_psd=sticky_psd, acc_counts=acc_counts, reuse_ratio=reuse_ratio,
-                     lam_floor_tau=lam_floor_tau, exact_retry=exact_retry).items():
+                     lam_floor_tau=lam_floor_tau, exact_retry=exact_retry,
+                     shift_tries=shift_tries).items():
         if v is not None:
             par[k] = v
     cg_refactor, cg_next, cg_tol = par["cg_refactor"], par["cg_next"], par["cg_tol"]
     cg_tol_acc, lam_down, lam_jump = par["cg_tol_acc"], par["lam_down"], par["lam_jump"]
     sticky_psd, acc_counts = par["sticky_psd"], par["acc_counts"]
     reuse_ratio, lam_floor_tau = par["reuse_ratio"], par["lam_floor_tau"]
-    exact_retry = par["exact_retry"]
+    exact_retry, shift_tries = par["exact_retry"], int(par["shift_tries"])
+    if form == "residual" and not (hasattr(model, "residuals") and hasattr(model, "residual_jtw")):
+        form = "full"  # a problem that is not a least-squares sum: full second difference
     free = np.asarray(model.free, bool)
     stats = state.stats
     lam = float(stats.get("lm_lambda", lam0))
@@ -214,7 +176,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
         def refactor():
             # the exact Hessian first (unless it was indefinite earlier in this phase and
             # sticky_psd is set); its PSD part when A + lam I is indefinite
-            nonlocal F, F_lam, B, use_psd, fresh, psd_seen
+            nonlocal F, F_lam, B, use_psd, fresh, psd_seen, lam
             t0 = time.perf_counter()
             F = None
             if not (sticky_psd and psd_seen):
@@ -223,6 +185,25 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                                backend=stats.get("factor_backend"))
                 counts["setups"] += 1
                 stats["symbolic"] = F.symbolic
+                for _ in range(shift_tries):
+                    # A + lam I indefinite: damp past the negative curvature instead of
+                    # dropping it (the PSD stand-in walks out of a snap-through at ~20 %
+                    # longer steps per iteration, measured); the pivot's direction w
+                    # bounds lambda_min(A) <= w.A.w / w.w from above
+                    if F.positive_definite or F.failed:
+                        break
+                    w = F.negative_direction()
+                    if w is None:
+                        break
+                    rq = float(w @ (A @ w)) / float(w @ w)
+                    lam_new = max(lam * lam_up, -2.0 * rq) if np.isfinite(rq) else lam * lam_up
+                    if not lam_new < lam_max:
+                        break
+                    lam = lam_new
+                    F = pc.Factor(add_diag(B, lam), symbolic=stats.get("symbolic"),
+                                  backend=stats.get("factor_backend"))
+                    counts["setups"] += 1
+                    counts["shifted"] = counts.get("shifted", 0) + 1
                 F.A_ref, F.shift = (A, lam) if F.positive_definite else (None, None)
             if F is None or not F.positive_definite:
                 psd_seen = True
