@@ -25,9 +25,24 @@ def sym_sparse(n, shift, seed, density=0.15):
     return sp.csr_matrix(A)
 
 
-def test_qdldl_is_installed_with_the_package():
-    # a dependency in pyproject.toml: the default backend must be the fast one
-    assert pc.default_backend() == "qdldl"
+def test_fast_backends_are_installed_with_the_package():
+    # numba, pymetis and qdldl are dependencies in pyproject.toml: the default backend must
+    # be the compiled LDL^T with the nested-dissection ordering
+    assert pc.default_backend() == "ldl"
+    assert set(pc.available_backends()) == {"ldl", "qdldl", "superlu"}
+    assert pc.fill_ordering(sym_sparse(30, 1.0, seed=1))[1] == "metis-nd"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ldl_matches_dense_factorisation(seed):
+    A = sym_sparse(50, -0.05, seed=seed)
+    F = pc.Factor(A, backend="ldl")
+    ev = np.linalg.eigvalsh(A.toarray())
+    assert F.n_neg == int(np.sum(ev < 0))
+    # the pivots of B = A[perm][:, perm] = L D L^T: their product is det(A)
+    assert np.isclose(np.sum(np.log(np.abs(F.d))), np.sum(np.log(np.abs(ev))), rtol=1e-10)
+    b = np.random.default_rng(seed).standard_normal(50)
+    np.testing.assert_allclose(F.solve(b), np.linalg.solve(A.toarray(), b), rtol=1e-8, atol=1e-10)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -21,17 +21,61 @@ try:  # a small, self-contained LDL^T (the OSQP project's QDLDL): 3x faster than
 except ImportError:  # pragma: no cover - qdldl is a dependency; SuperLU stays the fallback
     _qdldl = None
 
-BACKENDS = ("qdldl", "superlu")
+from . import ldl as _ldl
+
+try:  # nested-dissection orderings (METIS) for the compiled LDL^T
+    import pymetis as _pymetis
+except ImportError:  # pragma: no cover - optional
+    _pymetis = None
+
+BACKENDS = ("ldl", "qdldl", "superlu")
 
 
 def available_backends() -> tuple:
-    """The factorisation backends importable here, fastest first."""
-    return tuple(b for b in BACKENDS if b != "qdldl" or _qdldl is not None)
+    """The factorisation backends importable here."""
+    ok = {"ldl": _ldl.AVAILABLE, "qdldl": _qdldl is not None, "superlu": True}
+    return tuple(b for b in BACKENDS if ok[b])
 
 
 def default_backend() -> str:
-    """``"qdldl"`` when the package is importable, else ``"superlu"``."""
+    """``"ldl"`` (compiled here, nested-dissection ordering) when numba is importable, else
+    ``"qdldl"`` when that is, else ``"superlu"``.
+
+    Measured (docs/performance.md): per factorisation of the severing Hessian the compiled
+    LDL^T with METIS ordering is as fast as qdldl at W = 64 and 1.5x faster at W = 128, and
+    it gives the pivots without qdldl's copy of L.
+    """
+    if _ldl.AVAILABLE:
+        return "ldl"
     return "qdldl" if _qdldl is not None else "superlu"
+
+
+def fill_ordering(A) -> tuple[np.ndarray, str]:
+    """A fill-reducing ordering of the symmetric CSR ``A``: ``(perm, name)``.
+
+    Nested dissection (METIS through pymetis) when installed, else qdldl's AMD, else
+    SuperLU's minimum degree on ``A^T + A``.  Measured on the W = 128 severing Hessian
+    (n = 31k): nested dissection leaves 15 % less fill than AMD and makes the compiled
+    factorisation 2x faster than with AMD (docs/performance.md).
+    """
+    n = A.shape[0]
+    if _pymetis is not None and n > 2:
+        G = sp.csr_matrix((np.ones(A.nnz), A.indices.copy(), A.indptr.copy()), shape=A.shape)
+        G.setdiag(0)
+        G.eliminate_zeros()
+        G.sort_indices()
+        try:
+            adj = _pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
+            perm, _ = _pymetis.nested_dissection(adjacency=adj)
+        except (AttributeError, TypeError):  # older pymetis: the C-like arguments
+            perm, _ = _pymetis.nested_dissection(xadj=G.indptr, adjncy=G.indices)
+        return np.asarray(perm, dtype=np.int64), "metis-nd"
+    if _qdldl is not None:
+        _, _, p = _qdldl.Solver(sp.triu(A, format="csc"), upper=True).factors()
+        return np.asarray(p, dtype=np.int64), "amd"
+    lu = sla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options=_SLU_OPTS)
+    return np.argsort(lu.perm_c).astype(np.int64), "mmd"
 
 
 class _QdldlPool:
@@ -100,14 +144,28 @@ class Factor:
             raise ValueError(f"backend must be one of {BACKENDS}, got backend={backend!r}")
         if backend == "qdldl" and _qdldl is None:
             raise ImportError("backend='qdldl' needs the qdldl package (pip install qdldl)")
+        if backend == "ldl" and not _ldl.AVAILABLE:
+            raise ImportError("backend='ldl' needs numba (pip install numba)")
         self.backend = backend
         self.n = A.shape[0]
         self.failed = False
-        if backend == "qdldl":
+        if backend == "ldl":
+            self._init_ldl(A.tocsr(), symbolic)
+        elif backend == "qdldl":
             self._init_qdldl(A.tocsr(), symbolic)
         else:
             self._init_superlu(A.tocsc(), symbolic)
         self.symmetric = self.n_neg is not None
+
+    def _init_ldl(self, A, sym):
+        if not (isinstance(sym, _ldl.Symbolic) and sym.matches(A)):
+            sym = _ldl.Symbolic(A, fill_ordering(A)[0])
+        self.symbolic = sym
+        F = self._ldl = _ldl.LDL(A, sym)
+        self.failed = F.failed
+        self.d = np.full(self.n, np.nan) if F.failed else F.D
+        self.n_neg = F.n_neg
+        self.nnz = sym.nnz_L + self.n
 
     def _init_qdldl(self, A, pool):
         if not (isinstance(pool, _QdldlPool) and pool.matches(A)):
@@ -159,6 +217,8 @@ class Factor:
     def solve(self, r):
         if self.failed:
             raise RuntimeError("this factorisation failed (zero pivot); it cannot solve")
+        if self.backend == "ldl":
+            return self._ldl.solve(r)
         if self.backend == "qdldl":
             return self._solver.solve(np.ascontiguousarray(r, dtype=float))
         if self._pre is None:
@@ -175,6 +235,8 @@ class Factor:
         """
         if not self.symmetric or self.n_neg == 0:
             return None
+        if self.backend == "ldl":
+            return self._ldl.negative_direction()
         if self.backend == "qdldl":
             L, d, p = self._solver.factors()  # A = P (I + L) D (I + L)^T P^T, P[p[j], j] = 1
             k = int(np.argmin(d))

@@ -14,7 +14,7 @@ from .precond import available_backends
 from .result import MESSAGES, RelaxResult, Status
 
 METHODS = ("newton", "fire", "fire2", "lbfgs")
-PRECONDITIONERS = ("auto", "factor", "qdldl", "superlu", "amg", "jacobi")
+PRECONDITIONERS = ("auto", "factor", "ldl", "qdldl", "superlu", "amg", "jacobi")
 
 
 def choose_preconditioner(model, preconditioner="auto"):
@@ -28,7 +28,7 @@ def choose_preconditioner(model, preconditioner="auto"):
     by bending, stiffness ~ kappa) and are not in its near-null space; Jacobi needs
     thousands.  So ``auto`` is ``factor`` (measured at W = 32 and 64).
     """
-    return "factor" if preconditioner in ("auto", "qdldl", "superlu") else preconditioner
+    return "factor" if preconditioner in ("auto", "ldl", "qdldl", "superlu") else preconditioner
 
 
 def _validate(ftol, method, preconditioner, maxiter):
@@ -41,6 +41,9 @@ def _validate(ftol, method, preconditioner, maxiter):
                          f"got preconditioner={preconditioner!r}")
     if preconditioner == "qdldl" and "qdldl" not in available_backends():
         raise ValueError("preconditioner='qdldl' needs the qdldl package (pip install qdldl); "
+                         "'superlu' or 'factor' work without it")
+    if preconditioner == "ldl" and "ldl" not in available_backends():
+        raise ValueError("preconditioner='ldl' needs numba (pip install numba); "
                          "'superlu' or 'factor' work without it")
     if maxiter is not None and (not isinstance(maxiter, (int, np.integer)) or maxiter < 0):
         raise ValueError(f"maxiter must be a non-negative integer or None, got {maxiter!r}")
@@ -143,7 +146,7 @@ def _relax(model, x0, ftol, method, preconditioner, maxiter, state, callback, ch
 
     kind = choose_preconditioner(model, preconditioner)
     if kind == "factor" and preconditioner != kind and preconditioner != "auto":
-        options["factor_backend"] = preconditioner  # 'qdldl' or 'superlu'
+        options["factor_backend"] = preconditioner  # 'ldl', 'qdldl' or 'superlu'
     maxiter = 1000 if maxiter is None else maxiter
     if kappa_continuation and fm0 >= ftol and getattr(model, "kappa", 0) > 0:
         # measured: the geodesic LM phase refactorises too often on cold starts (W = 64
