@@ -66,12 +66,21 @@ def cold(net, **kw):
     return r, time.perf_counter() - t
 
 
+def pick_cut(net, x, rng, cuts="random"):
+    """The bond to cut: any active bond (``random``), or one of the load-bearing bonds,
+    |tension| >= 10 % of the largest (``load``: what tension-enhanced severing, c > 0, cuts)."""
+    act = np.flatnonzero(net.active)
+    if cuts == "load":
+        tau = net.model().tensions(x)  # in the order of the active bonds
+        act = act[np.abs(tau) >= 0.1 * np.abs(tau).max()]
+    return int(rng.choice(act))
+
+
 def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, steps=("geodesic",),
-           preconditioner="auto"):
+           preconditioner="auto", cuts="random"):
     rows = []
     for e in range(n):
-        act = np.flatnonzero(net.active)
-        b = rng.choice(act)
+        b = pick_cut(net, x, rng, cuts)
         net.active[b] = False
         net.prune()
         m = net.model()
@@ -122,6 +131,10 @@ def main(argv=None):
                     help="cold start whose minimum the events start from: kappa continuation "
                          "(trust-region steps) or the default relax (geodesic LM)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cuts", nargs="+", choices=("random", "load"), default=["random", "load"],
+                    help="which bonds are cut: random active bonds, and/or load-bearing ones "
+                         "(|tension| >= 10%% of the largest); each kind runs its own sequence "
+                         "from the same cold start")
     ap.add_argument("--steps", nargs="+", default=["geodesic", "trust"],
                     help="Newton step kinds; the first one's path is followed, the others "
                          "are timed from the same starts")
@@ -160,44 +173,61 @@ def scene(a, goals, prec):
             print(f"cold (plain Newton):       {tc2:.2f} s  nit={r2.nit} success={r2.success} "
                   f"E={r2.energy:.10e}", flush=True)
         net.x = r.x.reshape(-1, 2)
-        rng = np.random.default_rng(a.seed + 100)
-        rows, _, _ = events(net, r.x, r.state, a.events, rng, a.fire_events, a.fire_maxiter,
-                            steps=a.steps, preconditioner=prec)
-        t = np.array([row["t"] for row in rows])
-        nit = np.array([row["nit"] for row in rows])
-        ok = np.mean([row["success"] for row in rows])
-        med = float(np.median(t))
-        line = (f"W={W}: event median {med:.3f} s, mean {t.mean():.3f} s, max {t.max():.3f} s; "
-                f"Newton its median {np.median(nit):.0f} mean {nit.mean():.1f} max {nit.max()}; "
-                f"success {ok:.0%}")
-        if W in goals:
-            line += f"; goal {goals[W]} s -> ratio median/goal = {med / goals[W]:.2f}"
-        print(line)
-        su = np.array([row["setups"] for row in rows])
-        print(f"W={W}: step={a.steps[0]} (followed): factorisations median {np.median(su):.0f} "
-              f"mean {su.mean():.1f}; Weyl certificates "
-              f"{sum(row['cert'] == 'weyl' for row in rows)}/{len(rows)}")
-        for k in a.steps[1:]:
-            tk = np.array([row[f"t_{k}"] for row in rows])
-            nk = np.array([row[f"nit_{k}"] for row in rows])
-            sk = np.array([row[f"setups_{k}"] for row in rows])
-            print(f"W={W}: step={k} from the same starts: median {np.median(tk):.3f} s, mean "
-                  f"{tk.mean():.3f} s; its median {np.median(nk):.0f} mean {nk.mean():.1f}; "
-                  f"factorisations median {np.median(sk):.0f} mean {sk.mean():.1f}; "
-                  f"success {np.mean([row[f'ok_{k}'] for row in rows]):.0%}; "
-                  f"time ratio {a.steps[0]}/{k}: median of ratios "
-                  f"{np.median(t / tk):.2f}, ratio of medians {med / np.median(tk):.2f}")
-        fr = [row for row in rows if "t_fire2" in row]
-        if fr:
-            sp_ = [row["t_fire2"] / row["t"] for row in fr]
-            conv = [row["fire2_success"] for row in fr]
-            print(f"W={W}: FIRE 2.0 from the same starts: times {[round(row['t_fire2'], 1) for row in fr]} s, "
-                  f"converged {conv}; speed-up Newton vs FIRE2 median {np.median(sp_):.0f}x "
-                  f"(lower bound where FIRE2 hit maxiter) [goal >= 100x]; energy diff "
-                  f"{[float('%.1e' % (abs(row['fire2_energy'] - row['energy']) / abs(row['energy']))) for row in fr]}")
-        summary[W] = dict(cold=tc, median=med, mean=float(t.mean()), n_nodes=net.n_nodes,
-                          times=t.tolist())
+        for cuts in a.cuts:
+            summary[(W, cuts)] = _cut_sequence(a, goals, prec, W, net.copy(), r, cuts)
+    by_w = {}
+    for (W, cuts), s in summary.items():
+        by_w.setdefault(cuts, {})[W] = s
+    for cuts, sw in by_w.items():
+        _scaling(sw, cuts)
+    # the first cut kind per W, for the preconditioner comparison in main()
+    return {W: s for (W, cuts), s in summary.items() if cuts == a.cuts[0]}
+
+
+def _cut_sequence(a, goals, prec, W, net, r, cuts):
+    print(f"## W={W} cuts={cuts}", flush=True)
+    rng = np.random.default_rng(a.seed + 100)
+    rows, _, _ = events(net, r.x, copy_state(r.state), a.events, rng, a.fire_events,
+                        a.fire_maxiter, steps=a.steps, preconditioner=prec, cuts=cuts)
+    t = np.array([row["t"] for row in rows])
+    nit = np.array([row["nit"] for row in rows])
+    ok = np.mean([row["success"] for row in rows])
+    med = float(np.median(t))
+    line = (f"W={W}: event median {med:.3f} s, mean {t.mean():.3f} s, max {t.max():.3f} s; "
+            f"Newton its median {np.median(nit):.0f} mean {nit.mean():.1f} max {nit.max()}; "
+            f"success {ok:.0%}")
+    if W in goals:
+        line += f"; goal {goals[W]} s -> ratio median/goal = {med / goals[W]:.2f}"
+    print(line)
+    su = np.array([row["setups"] for row in rows])
+    print(f"W={W}: step={a.steps[0]} (followed): factorisations median {np.median(su):.0f} "
+          f"mean {su.mean():.1f}; Weyl certificates "
+          f"{sum(row['cert'] == 'weyl' for row in rows)}/{len(rows)}")
+    for k in a.steps[1:]:
+        tk = np.array([row[f"t_{k}"] for row in rows])
+        nk = np.array([row[f"nit_{k}"] for row in rows])
+        sk = np.array([row[f"setups_{k}"] for row in rows])
+        print(f"W={W}: step={k} from the same starts: median {np.median(tk):.3f} s, mean "
+              f"{tk.mean():.3f} s; its median {np.median(nk):.0f} mean {nk.mean():.1f}; "
+              f"factorisations median {np.median(sk):.0f} mean {sk.mean():.1f}; "
+              f"success {np.mean([row[f'ok_{k}'] for row in rows]):.0%}; "
+              f"time ratio {a.steps[0]}/{k}: median of ratios "
+              f"{np.median(t / tk):.2f}, ratio of medians {med / np.median(tk):.2f}")
+    fr = [row for row in rows if "t_fire2" in row]
+    if fr:
+        sp_ = [row["t_fire2"] / row["t"] for row in fr]
+        conv = [row["fire2_success"] for row in fr]
+        print(f"W={W}: FIRE 2.0 from the same starts: times {[round(row['t_fire2'], 1) for row in fr]} s, "
+              f"converged {conv}; speed-up Newton vs FIRE2 median {np.median(sp_):.0f}x "
+              f"(lower bound where FIRE2 hit maxiter) [goal >= 100x]; energy diff "
+              f"{[float('%.1e' % (abs(row['fire2_energy'] - row['energy']) / abs(row['energy']))) for row in fr]}")
+    return dict(cold=r.time["total"], median=med, mean=float(t.mean()),
+                n_nodes=net.n_nodes, times=t.tolist())
+
+
+def _scaling(summary, cuts):
     if len(summary) > 1:
+        print(f"cuts={cuts}:")
         Ws = sorted(summary)
         n = np.array([summary[w]["n_nodes"] for w in Ws], float)
         m = np.array([summary[w]["median"] for w in Ws])
@@ -207,7 +237,6 @@ def scene(a, goals, prec):
             print(f"  {w:4d} {int(nn):7d} {mm:8.3f} {cc:8.2f}")
         print(f"  exponent (event median ~ nodes^p): p = {np.polyfit(np.log(n), np.log(m), 1)[0]:.2f}; "
               f"cold: p = {np.polyfit(np.log(n), np.log(c), 1)[0]:.2f}")
-    return summary
 
 
 if __name__ == "__main__":

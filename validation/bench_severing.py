@@ -14,7 +14,9 @@ wall time, Newton/LM steps and factorisations (median, p90, p99, max, mean), and
 the run's relaxation time spent in its slowest 10 % of events: a run costs the mean event,
 and the mean is set by the tail.  With several W the cost exponents in the number of nodes
 (mean event, full run) are printed, from this one run.  Times depend on the machine's load;
-ratios between cases of one run are comparable.
+ratios between cases of one run are comparable, and the CPU time of the process (``cpu_s``,
+single-threaded) is reported beside the wall time because it is far less sensitive to other
+processes on the machine.
 """
 from __future__ import annotations
 
@@ -67,9 +69,9 @@ def run_case(W, c, max_events, tmp, seed=1):
     if max_events:
         kw["max_events"] = max_events
     with _Recorder() as rec:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = qs.sever(**kw, out=out, progress=False)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     ev = res.records
     rows = rec.rows
     # the first relaxation is the cold start (affine state); a warm event that retries by
@@ -80,7 +82,8 @@ def run_case(W, c, max_events, tmp, seed=1):
     s = np.sort(t)[::-1]
     top = s[: max(1, len(s) // 10)].sum() / s.sum() if len(s) else np.nan
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-    return dict(W=W, c=c, events=len(ev) - 1, relaxations=len(t), wall_s=wall, cold_s=cold,
+    return dict(W=W, c=c, events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
+                cold_s=cold,
                 relax_s=float(t.sum()), finished=res.stop_reason.startswith("z <=")
                 or res.stop_reason.startswith("nothing"), stop=res.stop_reason,
                 z_end=float(ev["z"][-1]), unconverged=unconv, top10_share=float(top),
@@ -115,11 +118,11 @@ def main():
                         if new:
                             w.writeheader()
                         w.writerow(r)
-    print(f"\n{'W':>4} {'c':>5} {'events':>6} {'wall s':>8} {'cold s':>7} | per relaxation: "
+    print(f"\n{'W':>4} {'c':>5} {'events':>6} {'wall s':>8} {'cpu s':>7} {'cold s':>7} | per relaxation: "
           f"{'t med':>6} {'p90':>6} {'p99':>6} {'max':>6} {'mean':>6} | steps med/p90/p99/max "
           f"| fact. med/p90/p99/max | top10%")
     for r in rows:
-        print(f"{r['W']:>4} {r['c']:>5.0f} {r['events']:>6} {r['wall_s']:>8.1f} {r['cold_s']:>7.1f} |"
+        print(f"{r['W']:>4} {r['c']:>5.0f} {r['events']:>6} {r['wall_s']:>8.1f} {r['cpu_s']:>7.1f} {r['cold_s']:>7.1f} |"
               f"                 {r['t_median']:>6.3f} {r['t_p90']:>6.3f} {r['t_p99']:>6.3f} "
               f"{r['t_max']:>6.2f} {r['t_mean']:>6.3f} | {r['steps_median']:.0f}/"
               f"{r['steps_p90']:.0f}/{r['steps_p99']:.0f}/{r['steps_max']:.0f} | "
