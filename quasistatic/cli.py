@@ -68,9 +68,18 @@ def cmd_export(args) -> int:
     from .io import export_lammps, save_network
 
     net = _get_network(args)
+    if args.relax:  # export the package's minimum, the state to cross-check in LAMMPS
+        from .solvers import relax
+
+        res = relax(net.model(), net.x.ravel(), ftol=args.ftol)
+        if not res.success:
+            print(f"relax failed: {res.message}", file=sys.stderr)
+            return 1
+        net.x = res.x.reshape(-1, 2)
     if args.lammps:
-        data, inp = export_lammps(net, args.lammps)
-        print(f"wrote {data} and {inp}")
+        files = export_lammps(net, args.lammps, angle=args.angle, minimize=args.minimize,
+                              ftol=args.ftol)
+        print("wrote " + " ".join(f for f in files if f))
     if args.h5:
         save_network(args.h5, net)
         print(f"wrote {args.h5}")
@@ -185,7 +194,22 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Write the network as a LAMMPS data file + input script "
                                    "and/or as quasistatic HDF5.")
     _network_args(e)
-    e.add_argument("--lammps", metavar="PREFIX", help="write PREFIX.data and PREFIX.in")
+    e.add_argument("--lammps", metavar="PREFIX",
+                   help="write PREFIX.data, PREFIX.in (and PREFIX.table); run in their "
+                        "directory with: lmp -in PREFIX.in")
+    e.add_argument("--angle", choices=("exact", "harmonic"), default="exact",
+                   help="bending in LAMMPS: 'exact' (harmonic energy + a tabulated force "
+                        "correction near straight fibers) or stock 'harmonic' (forces off "
+                        "by up to 2.5e-4 kappa/lbar [mu] per triplet with |phi| < 1e-3 rad) "
+                        "(default exact)")
+    e.add_argument("--minimize", choices=("fire", "cg", "none"), default="fire",
+                   help="what the LAMMPS script does after printing the exported state "
+                        "(default fire)")
+    e.add_argument("--relax", action="store_true",
+                   help="relax the network with quasistatic first (export its minimum)")
+    e.add_argument("--ftol", type=float, default=1e-10,
+                   help="force tolerance [mu], max component, of --relax and of LAMMPS's "
+                        "minimize (default 1e-10)")
     e.add_argument("--h5", metavar="NET.h5", help="write the network as HDF5")
     e.set_defaults(func=cmd_export)
 

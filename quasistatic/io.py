@@ -92,81 +92,9 @@ def load_network(path, group: str = "/") -> Network:
 
 
 # ---------------------------------------------------------------------------------------
-# LAMMPS export
+# LAMMPS export: in quasistatic.lammps (re-exported here, where it used to live)
 # ---------------------------------------------------------------------------------------
-def export_lammps(net: Network, prefix) -> tuple[str, str]:
-    """Write ``prefix.data`` and ``prefix.in`` for LAMMPS (units lj, 2D, triclinic box).
-
-    Springs become ``bond_style harmonic`` with ``K = mu/(2 l0)`` (LAMMPS has no 1/2) and
-    bending triplets ``angle_style harmonic`` with ``K = kappa/(2 lbar)``, ``theta0 = 180``.
-    Where this differs from quasistatic (docs/theory.md, "LAMMPS"): LAMMPS measures the
-    angle with ``acos`` (its derivative is singular at 180 degrees; LAMMPS floors
-    ``sin(theta)`` at 0.001, so forces of nearly straight triplets are slightly off), it
-    finds bond vectors by the minimum-image convention (right only while every bond is
-    shorter than half the box), and it reports the pressure ``p_ab = -sigma_ab``.
-    Returns the two file names.
-    """
-    m = net.model()
-    box = m.box
-    x = net.x
-    used = m.used
-    ids = np.full(net.lattice.n_nodes, -1)
-    ids[used] = np.arange(1, used.sum() + 1)
-    # wrap positions into the triclinic cell with integer image flags
-    h = box.h
-    frac = x @ np.linalg.inv(h).T
-    img = np.floor(frac).astype(int)
-    xw = (frac - img) @ h.T
-    xy = box.gamma * box.Ly
-    r = lambda v: repr(float(v))  # noqa: E731  (full precision, plain float text)
-    # one bond/angle type per distinct coefficient
-    bK, btype = np.unique(np.stack([m.mu / (2 * m.l0), m.l0], 1), axis=0, return_inverse=True)
-    aK, atype = np.unique(m.kappa / (2 * m.lbar), return_inverse=True)
-    lines = ["LAMMPS data file written by quasistatic " + __version__, "",
-             f"{used.sum()} atoms", f"{len(m.bonds)} bonds", f"{len(m.triplets)} angles", "",
-             "1 atom types", f"{max(len(bK), 1)} bond types", f"{max(len(aK), 1)} angle types",
-             "", f"0.0 {r(box.Lx)} xlo xhi", f"0.0 {r(box.Ly)} ylo yhi", "-0.5 0.5 zlo zhi",
-             f"{r(xy)} 0.0 0.0 xy xz yz", "", "Masses", "", "1 1.0", "", "Atoms # angle", ""]
-    for n in np.flatnonzero(used):
-        lines.append(f"{ids[n]} 1 1 {r(xw[n, 0])} {r(xw[n, 1])} 0.0 {img[n, 0]} {img[n, 1]} 0")
-    lines += ["", "Bond Coeffs # harmonic", ""]
-    lines += [f"{t + 1} {r(K)} {r(l0)}" for t, (K, l0) in enumerate(bK)]
-    lines += ["", "Bonds", ""]
-    lines += [f"{k + 1} {btype[k] + 1} {ids[i]} {ids[j]}" for k, (i, j) in enumerate(m.bonds)]
-    if len(m.triplets):
-        lines += ["", "Angle Coeffs # harmonic", ""]
-        lines += [f"{t + 1} {r(K)} 180.0" for t, K in enumerate(aK)]
-        lines += ["", "Angles", ""]
-        lines += [f"{k + 1} {atype[k] + 1} {ids[i]} {ids[j]} {ids[kk]}"
-                  for k, (i, j, kk) in enumerate(m.triplets)]
-    data = f"{prefix}.data"
-    with open(data, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    script = f"""# LAMMPS input written by quasistatic {__version__}
-# energy: mu/2 (l-l0)^2/l0 + kappa/2 (theta-pi)^2/lbar ; see docs/theory.md for differences
-units lj
-dimension 2
-boundary p p p
-atom_style angle
-box tilt large
-read_data {os.path.basename(data)}
-bond_style harmonic
-angle_style {"harmonic" if len(m.triplets) else "none"}
-pair_style zero 1.0
-pair_coeff * *
-neighbor 0.3 bin
-fix 2d all enforce2d
-thermo_style custom step pe pxx pyy pxy fmax
-thermo_modify norm no
-min_style fire
-minimize 0.0 1.0e-10 100000 1000000
-# quasistatic's stress: sigma_ab = -p_ab (2D: LAMMPS divides by the area)
-print "sigma_xy = $(-pxy)"
-"""
-    inp = f"{prefix}.in"
-    with open(inp, "w") as f:
-        f.write(script)
-    return data, inp
+from .lammps import LammpsFiles, export_lammps  # noqa: E402,F401
 
 
 # ---------------------------------------------------------------------------------------

@@ -36,9 +36,12 @@ def test_relax_json_and_save(tmp_path):
 
 def test_export_and_info(tmp_path):
     r = cli("export", "--W", "6", "--z", "4.0", "--lammps", str(tmp_path / "n"),
-            "--h5", str(tmp_path / "n.h5"))
+            "--h5", str(tmp_path / "n.h5"), "--relax", "--kappa", "1e-2")
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "n.data").exists() and (tmp_path / "n.in").exists()
+    for ext in ("data", "in", "table"):
+        assert (tmp_path / f"n.{ext}").exists()
+    net = qs.load_network(tmp_path / "n.h5")  # --relax: the exported state is a minimum
+    assert np.abs(net.model().gradient(net.x.ravel())).max() < 1e-10
     r = cli("info", str(tmp_path / "n.h5"))
     assert r.returncode == 0 and "lattice_active" in r.stdout
 

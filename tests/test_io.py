@@ -55,11 +55,12 @@ def test_load_rejects_foreign_file(tmp_path):
 
 def test_lammps_export(tmp_path):
     net = qs.make_network(6, 4.0, kappa=1e-2, gamma=0.1, seed=0)
-    data, inp = export_lammps(net, str(tmp_path / "net"))
+    data, inp, table = export_lammps(net, str(tmp_path / "net"))
     text = open(data).read()
     m = net.model()
     assert f"{m.used.sum()} atoms" in text and f"{len(m.bonds)} bonds" in text
-    assert f"{len(m.triplets)} angles" in text
+    # angle="exact": every triplet twice, harmonic (energy) + tabulated force correction
+    assert f"{2 * len(m.triplets)} angles" in text and open(table).read().count("QS_BEND") == 1
     assert "xy xz yz" in text and "read_data net.data" in open(inp).read()
     # atoms are wrapped into the cell; unwrapping with the image flags gives x back
     atoms = text.split("Atoms # angle\n\n")[1].split("\n\n")[0].splitlines()
