@@ -138,7 +138,8 @@ def cmd_shear(args) -> int:
     if not args.no_plot:
         from .plots import plot_shear
 
-        for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs"):
+        for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs",
+                            params=dict(W=net.lattice.W, z=round(net.z, 4), kappa=net.kappa)):
             print(f"wrote {f}")
     return 0
 

@@ -59,6 +59,8 @@ from typing import Callable
 
 import numpy as np
 
+from .plots import collapse_mask
+
 SUMMARY_FORMAT = "quasistatic.sweep_summary"
 #: keys a sweep's grid may vary, in the order in which the grid is expanded (last fastest)
 GRID_KEYS = ("W", "z0", "gamma", "kappa", "c", "alpha0")
@@ -720,7 +722,9 @@ def bin_realizations(tables: list[np.ndarray], edges, quantities=("sigma_xy", "b
     ----------
     tables : one record array per realization (dtype
         :data:`~quasistatic.severing.RECORD_DTYPE` or any with the ``axis``, ``relaxed``
-        and ``quantities`` fields); only rows with ``relaxed == 1`` are used.
+        and ``quantities`` fields); only rows with ``relaxed == 1`` are used, and with
+        ``axis == 'z'`` not the record of a collapse (z = 0, nothing spans the box: the
+        end of a run, not a state at z = 0; :func:`quasistatic.plots.collapse_mask`).
     edges : (B+1,) increasing bin edges along ``axis``; a bin is ``[e_i, e_{i+1})``, the
         last one closed; rows outside are ignored.
     Returns ``{q: {'mean': (B,), 'sem': (B,), 'n': (B,)}}``.  Each realization contributes
@@ -734,7 +738,7 @@ def bin_realizations(tables: list[np.ndarray], edges, quantities=("sigma_xy", "b
     out = {}
     per = {q: np.full((R, B), np.nan) for q in quantities}
     for i, ev in enumerate(tables):
-        rel = ev[ev["relaxed"] == 1]
+        rel = _binnable(ev, axis)
         x = np.asarray(rel[axis], dtype=float)
         k = np.searchsorted(edges, x, side="right") - 1
         k[x == edges[-1]] = B - 1  # the last bin includes its upper edge
@@ -758,13 +762,25 @@ def bin_realizations(tables: list[np.ndarray], edges, quantities=("sigma_xy", "b
     return out
 
 
+def _has_collapse(table) -> bool:
+    return bool(collapse_mask(table).any())
+
+
+def _binnable(table, axis):
+    """The rows :func:`bin_realizations` uses: relaxed, and no collapse on a z axis."""
+    r = table[table["relaxed"] == 1]
+    return r[~collapse_mask(r)] if axis == "z" else r
+
+
 def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
     """Bin every finished run of the sweep in ``out`` and write ``summary.h5``/``.csv``.
 
     Bins: ``edges``, else ``bins`` equal bins (else the sweep's ``[reduce]`` table, else
     40 bins) between the smallest and largest ``z`` of the relaxed records.  Runs not
     finished (failed, pending) are left out; ``n_realizations`` per grid point says how
-    many went in.  Returns the summary as :func:`read_summary` does.
+    many went in, ``n_collapsed`` how many of them ended in a collapse (nothing left that
+    spans the box; its record is left out of z bins and of the z range).  Returns the
+    summary as :func:`read_summary` does.
     """
     import h5py
 
@@ -785,7 +801,7 @@ def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
         edges = sw.reduce.get("edges")
     if edges is None:
         nb = bins or sw.reduce.get("bins", 40)
-        xs = [t[t["relaxed"] == 1][axis] for ts in tables for t in ts]
+        xs = [_binnable(t, axis)[axis] for ts in tables for t in ts]
         xs = np.concatenate(xs) if xs else np.zeros(0)
         if len(xs) == 0:
             raise ValueError(f"{out!r}: no finished run to reduce")
@@ -807,12 +823,14 @@ def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
                     res[q][s][g] = b[q][s]
     keys = list(sw.grid)
     grid_dtype = [("grid_index", "i8")] + [(k, "i8" if info.types.get(k) is int else "f8")
-                                           for k in keys] + [("n_realizations", "i8")]
+                                           for k in keys] + [("n_realizations", "i8"),
+                                                             ("n_collapsed", "i8")]
     grid = np.zeros(G, dtype=grid_dtype)
     grid["grid_index"] = np.arange(G)
     for k in keys:
         grid[k] = [p[k] for p in points]
     grid["n_realizations"] = [len(t) for t in tables]
+    grid["n_collapsed"] = [sum(_has_collapse(x) for x in t) for t in tables]
 
     h5 = os.path.join(out, "summary.h5")
     tmp = h5 + ".tmp"
@@ -832,7 +850,8 @@ def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
     csv_path = os.path.join(out, "summary.csv")
     with open(csv_path + ".tmp", "w", newline="") as fh:
         w = csv.writer(fh)
-        cols = ["grid_index", *keys, "n_realizations", f"{axis}_lo", f"{axis}_hi", axis]
+        cols = ["grid_index", *keys, "n_realizations", "n_collapsed", f"{axis}_lo",
+                f"{axis}_hi", axis]
         for q in quantities:
             cols += [f"{q}_mean", f"{q}_sem", f"{q}_n"]
         w.writerow(cols)
@@ -841,6 +860,7 @@ def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
                 if not any(res[q]["n"][g, b] for q in quantities):
                     continue
                 row = [g, *[points[g][k] for k in keys], int(grid["n_realizations"][g]),
+                       int(grid["n_collapsed"][g]),
                        repr(float(edges[b])), repr(float(edges[b + 1])), repr(float(centers[b]))]
                 for q in quantities:
                     row += [repr(float(res[q]["mean"][g, b])), repr(float(res[q]["sem"][g, b])),
@@ -868,15 +888,16 @@ def read_summary(path) -> dict:
     return d
 
 
-_LABELS = {"sigma_xy": r"$\sigma_{xy}$ [$\mu/\ell_0$]", "bend_fraction": r"$H_\mathrm{bend}/H_\mathrm{total}$",
-           "nonaffinity": r"$\Gamma$", "t": r"$t$ [$1/\alpha_0$]"}
-
-
 def plot_summary(out, fig_dir=None) -> list[str]:
     """Plot ``out/summary.h5`` (reduced first if missing): every quantity against the
-    axis, mean +- standard error, one curve per grid point.  Writes
-    ``summary_vs_<axis>.png`` into ``fig_dir`` (default ``out/figs``); returns the files."""
-    from .plots import _plt
+    axis, mean (line) and mean +- one standard error over the realizations (band), one
+    curve per grid point.  The parameters the grid keeps fixed go into the title, the ones
+    it varies into the legend with the number of realizations (and of collapsed ones);
+    log axes (sigma, Gamma) drop means below the rounding floor
+    (:data:`quasistatic.plots.ROUNDING_FLOOR_REL`).  Writes ``summary_vs_<axis>.png`` into
+    ``fig_dir`` (default ``out/figs``); returns the files."""
+    from .plots import (LABELS, _outside_legend, _plt, _top, above_floor, band_legend,
+                        floor_line, param_title, tex_number)
 
     if not os.path.exists(os.path.join(out, "summary.h5")):
         reduce_sweep(out)
@@ -885,35 +906,45 @@ def plot_summary(out, fig_dir=None) -> list[str]:
     fig_dir = fig_dir or os.path.join(out, "figs")
     os.makedirs(fig_dir, exist_ok=True)
     grid, axis, qs = s["grid"], s["axis"], s["quantities"]
-    keys = [k for k in grid.dtype.names if k not in ("grid_index", "n_realizations")]
+    keys = [k for k in grid.dtype.names
+            if k not in ("grid_index", "n_realizations", "n_collapsed")]
     varying = [k for k in keys if len(np.unique(grid[k])) > 1] or keys[:1]
-    fig, axs = plt.subplots(len(qs), 1, figsize=(5.5, 2.6 * len(qs)), sharex=True, squeeze=False)
+    fixed = {k: grid[k][0].item() for k in keys if k not in varying}
+    sym = {"kappa": r"\kappa", "gamma": r"\gamma", "z0": "z_0", "alpha0": r"\alpha_0"}
+    log_q = {q for q in qs if q in ("sigma_xy", "nonaffinity")}
+    fig, axs = plt.subplots(len(qs), 1, figsize=(6, 2.7 * len(qs) + 1.2), sharex=True,
+                            squeeze=False, layout="constrained")
     x = s["centers"]
+    tops = {q: _top([s[q]["mean"]]) for q in qs}
     for g in range(len(grid)):
-        label = "  ".join(f"{k}={grid[k][g]:g}" for k in varying) + f"  (n={grid['n_realizations'][g]})"
+        n, nc = int(grid["n_realizations"][g]), (int(grid["n_collapsed"][g])
+                                                 if "n_collapsed" in grid.dtype.names else 0)
+        label = ", ".join(f"${sym.get(k, k)} = {tex_number(grid[k][g].item())}$"
+                          for k in varying)
+        label += f" ({n} runs" + (f", {nc} collapsed)" if nc else ")")
         for a, q in zip(axs[:, 0], qs):
             m, e = s[q]["mean"][g], s[q]["sem"][g]
-            ok = np.isfinite(m)
+            ok = above_floor(m, top=tops[q]) if q in log_q else np.isfinite(m)
             line, = a.plot(x[ok], m[ok], ".-", ms=3, label=label)
             lo, hi = m - np.nan_to_num(e), m + np.nan_to_num(e)
+            if q in log_q:  # a band reaching below zero has no lower edge on a log axis
+                lo = np.where(lo > 0, lo, np.nan)
             a.fill_between(x[ok], lo[ok], hi[ok], color=line.get_color(), alpha=0.25, lw=0)
     for a, q in zip(axs[:, 0], qs):
-        a.set_ylabel(_LABELS.get(q, q))
-        m = s[q]["mean"]
-        vals = m[np.isfinite(m)]
-        # stress and nonaffinity span decades: log when positive, symlog (as plots.py) if not
-        if q in ("sigma_xy", "nonaffinity") and len(vals):
-            if np.all(vals > 0):
-                a.set_yscale("log")
-            else:
-                a.set_yscale("symlog", linthresh=1e-6)
-    axs[-1, 0].set_xlabel(f"${axis}$" + (" (decreasing: time runs to the right)" if axis == "z" else ""))
+        a.set_ylabel(LABELS.get(q, q))
+        if q in log_q:
+            a.set_yscale("log")
+            floor_line(a, tops[q], [s[q]["mean"]])
+        if q == "bend_fraction":
+            a.set_ylim(-0.03, 1.03)
+    axs[-1, 0].set_xlabel(LABELS["z_decreasing"] if axis == "z" else LABELS.get(axis, axis))
     if axis == "z":
         axs[-1, 0].invert_xaxis()
-    axs[0, 0].legend(fontsize="x-small")
-    axs[0, 0].set_title(f"{s['sweep']['protocol']}: mean $\\pm$ s.e. over realizations",
-                        fontsize="small")
-    fig.tight_layout()
+    fig.suptitle(f"{s['sweep']['protocol']}: " + param_title(fixed, keys=tuple(fixed))
+                 + ("\ncollapsed runs: their last record (z = 0, nothing spans) left out"
+                    if axis == "z" else ""), fontsize="medium")
+    band_legend(axs[0, 0])
+    _outside_legend(fig, axs[:, 0], ncols=1)
     f1 = os.path.join(fig_dir, f"summary_vs_{axis}.png")
     fig.savefig(f1, dpi=120)
     plt.close(fig)
