@@ -28,6 +28,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from severing_ensembles import ensure, transition_z  # noqa: E402
 
+from quasistatic.plots import (LABELS, _outside_legend, _top, above_floor,  # noqa: E402
+                               band_legend, collapse_point, floor_line, param_title,
+                               spanning)
 from quasistatic.sweep import bin_realizations  # noqa: E402
 from quasistatic.transition import mean_sem  # noqa: E402
 
@@ -42,15 +45,39 @@ def _plt():
 
 
 def binned(tables, axis, edges, q):
+    """Bin centres, means and standard errors of ``q`` (bins with data only); along z the
+    record of a collapse is left out by :func:`bin_realizations`."""
     b = bin_realizations(tables, edges, quantities=(q,), axis=axis)[q]
     centres = 0.5 * (edges[1:] + edges[:-1])
     ok = b["n"] > 0
     return centres[ok], b["mean"][ok], np.nan_to_num(b["sem"][ok])
 
 
-def band(ax, x, m, s, **kw):
-    line, = ax.plot(x, m, **kw)
-    ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.25, lw=0)
+def band(ax, x, m, s, log=False, top=None, **kw):
+    """Mean line with a +- 1 s.e. band; on log axes means below the rounding floor are
+    not drawn and a band reaching below zero has no lower edge."""
+    ok = above_floor(m, top=top) if log else np.isfinite(m)
+    line, = ax.plot(x[ok], m[ok], **kw)
+    lo = m - s
+    if log:
+        lo = np.where(lo > 0, lo, np.nan)
+    ax.fill_between(x[ok], lo[ok], (m + s)[ok], color=line.get_color(), alpha=0.25, lw=0)
+    return line
+
+
+def runs_label(n, n_collapsed):
+    s = f"{n} run{'s' if n != 1 else ''}"
+    return s + (f", {n_collapsed} collapsed" if n_collapsed else "")
+
+
+def collapse_rug(ax, tables, axis, color):
+    """Small ticks at the top of a panel: where each collapsed run ended (z of its last
+    spanning state, or the time of its collapse)."""
+    pts = [collapse_point(t) for t in tables]
+    v = [p[axis] for p in pts if p is not None and np.isfinite(p[axis])]
+    if v:
+        ax.plot(v, np.full(len(v), 0.98), "v", color=color, ms=5, mec="k", mew=0.4,
+                transform=ax.get_xaxis_transform(), clip_on=False)
 
 
 def z_c_line(boundary, W, kappa, gamma, fallback):
@@ -102,13 +129,12 @@ def main(argv=None):
     files = []
 
     def save(fig, name):
-        fig.tight_layout()
         files.append(os.path.join(a.out, name))
         fig.savefig(files[-1], dpi=120)
         plt.close(fig)
 
     # ---- figure 3
-    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    fig, ax = plt.subplots(2, 2, figsize=(10, 8), layout="constrained")
     tmax = 0
     g3 = fig3_gamma if fig3_gamma in gammas else gammas[0]
     for c in (-50.0, 0.0, 50.0):
@@ -117,71 +143,108 @@ def main(argv=None):
             continue
         tmax = max(tmax, max(float(t["t"][-1]) for t in tabs if np.isfinite(t["t"][-1])))
     tedges = np.linspace(0, tmax if tmax > 0 else 1, 40)
+    top3 = _top([spanning(t)["sigma_xy"] for c in (-50.0, 0.0, 50.0)
+                 for t in allruns.get((W, g3, fig3_kappa, c), [])])
     for c in (-50.0, 0.0, 50.0):
         tabs = allruns.get((W, g3, fig3_kappa, c), [])
         if not tabs:
             continue
-        lab = f"c = {c:g} ({len(tabs)} runs)"
-        band(ax[0, 0], *binned(tabs, "t", tedges, "sigma_xy"), label=lab)
-        # z is known at every event, relaxed or not: bin all rows, except the final record
-        # of a run whose last load path broke (pruning then removes everything, z = 0): it
-        # would pull one time bin down to a spike, the run simply ends there
+        nc = sum(collapse_point(t) is not None for t in tabs)
+        lab = f"$c = {c:g}$ ({runs_label(len(tabs), nc)})"
+        line = band(ax[0, 0], *binned(tabs, "t", tedges, "sigma_xy"), log=True, top=top3,
+                    label=lab)
+        col = line.get_color()
+        # z is known at every event, relaxed or not: bin all rows but the collapse record
+        # (z = 0: the end of a run; it would pull one time bin down to a spike)
         zt = [np.rec.fromarrays([t["t"][t["z"] > 0], t["z"][t["z"] > 0],
                                  np.ones(int(np.sum(t["z"] > 0)), int)], names="t,z,relaxed")
               for t in tabs]
-        band(ax[1, 0], *binned(zt, "t", tedges, "z"), label=lab)
-        band(ax[0, 1], *binned(tabs, "z", zedges, "sigma_xy"), label=lab)
-        band(ax[1, 1], *binned(tabs, "z", zedges, "bend_fraction"), label=lab)
+        band(ax[1, 0], *binned(zt, "t", tedges, "z"), color=col)
+        band(ax[0, 1], *binned(tabs, "z", zedges, "sigma_xy"), log=True, top=top3, color=col)
+        band(ax[1, 1], *binned(tabs, "z", zedges, "bend_fraction"), color=col)
+        for a_, axis in ((ax[0, 0], "t"), (ax[1, 0], "t"), (ax[0, 1], "z"), (ax[1, 1], "z")):
+            collapse_rug(a_, tabs, axis, col)
     zc0 = mean_sem([transition_z(t)["crossover"]
                     for t in allruns.get((W, g3, fig3_kappa, 0.0), [])])[0]
     zc, src = z_c_line(boundary, W, fig3_kappa, g3, zc0)
     for a_ in (ax[0, 1], ax[1, 1]):
-        a_.axvline(zc, color="k", lw=2, label=f"z_c from {src}")
+        a_.axvline(zc, color="k", lw=2, label=f"$z_c$ from {src}")
         a_.invert_xaxis()
-        a_.set_xlabel("z")
-    ax[0, 0].set_ylabel(r"$\sigma_{xy}$")
-    ax[1, 0].set_ylabel("z (runs still spanning the box)")
-    ax[1, 0].set_xlabel(r"$t\ [1/\alpha_0]$")
-    ax[0, 1].set_ylabel(r"$\sigma_{xy}$")
-    ax[1, 1].set_ylabel(r"$H_b/H_t$")
+        a_.set_xlabel(LABELS["z_decreasing"])
     for a_ in (ax[0, 0], ax[0, 1]):
         a_.set_yscale("log")
-    ax[0, 0].legend(fontsize="x-small")
-    ax[0, 1].legend(fontsize="x-small")
-    fig.suptitle(f"Fig. 3: W={W}, gamma={g3}, kappa={fig3_kappa:g}")
+        a_.set_ylabel(LABELS["sigma_xy"])
+        floor_line(a_, top3, [spanning(t)["sigma_xy"] for c in (-50.0, 0.0, 50.0)
+                              for t in allruns.get((W, g3, fig3_kappa, c), [])])
+    ax[1, 0].set_ylabel(LABELS["z"] + " (runs still spanning the box)")
+    ax[1, 0].set_xlabel(LABELS["t"])
+    ax[0, 0].set_xlabel(LABELS["t"])
+    ax[1, 1].set_ylabel(LABELS["bend_fraction"])
+    ax[1, 1].set_ylim(-0.03, 1.03)
+    ax[1, 1].plot([], [], "v", color="0.5", mec="k", mew=0.4,
+                  label="end of a collapsed run (nothing spans the box)")
+    band_legend(ax[1, 1])
+    fig.suptitle("Fig. 3: " + param_title(dict(W=W, gamma=g3, kappa=fig3_kappa),
+                                          keys=("W", "gamma", "kappa")), fontsize="medium")
+    _outside_legend(fig, ax, ncols=3)
     save(fig, "fig3.png")
 
-
-    def vs_z(ax_col, key_of, second, ylabel2, title):
+    def vs_z(ax_col, key_of, second, title, log2=False):
         """One column: sigma (top) and ``second`` (bottom) against z for every gamma."""
+        top = _top([spanning(t)["sigma_xy"] for g in gammas for t in allruns.get(key_of(g), [])])
         for g in gammas:
             tabs = allruns.get(key_of(g), [])
             if not tabs:
                 continue
-            band(ax_col[0], *binned(tabs, "z", zedges, "sigma_xy"), label=f"gamma={g}")
-            band(ax_col[1], *binned(tabs, "z", zedges, second), label=f"gamma={g}")
+            nc = sum(collapse_point(t) is not None for t in tabs)
+            lab = rf"$\gamma = {g:g}$ ({runs_label(len(tabs), nc)})"
+            line = band(ax_col[0], *binned(tabs, "z", zedges, "sigma_xy"), log=True, top=top,
+                        label=lab)
+            band(ax_col[1], *binned(tabs, "z", zedges, second), log=log2,
+                 color=line.get_color())
+            for a_ in ax_col:
+                collapse_rug(a_, tabs, "z", line.get_color())
         ax_col[0].set_yscale("log")
-        ax_col[0].set_title(title)
-        ax_col[0].set_ylabel(r"$\sigma_{xy}$")
-        ax_col[1].set_ylabel(ylabel2)
-        ax_col[1].set_xlabel("z")
+        floor_line(ax_col[0], top, [spanning(t)["sigma_xy"] for g in gammas
+                                    for t in allruns.get(key_of(g), [])])
+        ax_col[0].set_title(title, fontsize="medium")
+        ax_col[0].set_ylabel(LABELS["sigma_xy"])
+        ax_col[0].set_xlabel(LABELS["z"])
+        ax_col[1].set_ylabel(LABELS[second])
+        if log2:
+            ax_col[1].set_yscale("log")
+        else:
+            ax_col[1].set_ylim(-0.03, 1.03)
+        ax_col[1].set_xlabel(LABELS["z_decreasing"])
         for a_ in ax_col:
             a_.invert_xaxis()
-        ax_col[0].legend(fontsize="x-small")
+
+    def legend_extras(ax):
+        ax.plot([], [], "v", color="0.5", mec="k", mew=0.4,
+                label="end of a collapsed run (nothing spans the box)")
+        band_legend(ax)
 
     # ---- figure 4
-    fig, ax = plt.subplots(2, len(kappas), figsize=(5 * len(kappas), 7), squeeze=False)
+    fig, ax = plt.subplots(2, len(kappas), figsize=(5 * len(kappas), 8), squeeze=False,
+                           layout="constrained")
     for j, kappa in enumerate(kappas):
-        vs_z(ax[:, j], lambda g: (W4, g, kappa, 0.0), "bend_fraction", r"$H_b/H_t$",
-             f"c = 0, kappa = {kappa:g}, W = {W4}")
+        vs_z(ax[:, j], lambda g: (W4, g, kappa, 0.0), "bend_fraction",
+             param_title(dict(kappa=kappa), keys=("kappa",)))
+    legend_extras(ax[1, 0])
+    fig.suptitle("Fig. 4: " + param_title(dict(W=W4, c=0.0), keys=("W", "c")),
+                 fontsize="medium")
+    _outside_legend(fig, ax, ncols=3)
     save(fig, "fig4.png")
 
     # ---- figure 5
-    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    fig, ax = plt.subplots(2, 2, figsize=(10, 8), layout="constrained")
     for j, c in enumerate((-50.0, 50.0)):
-        vs_z(ax[:, j], lambda g: (W, g, fig3_kappa, c), "nonaffinity", r"$\Gamma$",
-             f"c = {c:g}, kappa = {fig3_kappa:g}")
-        ax[1, j].set_yscale("log")
+        vs_z(ax[:, j], lambda g: (W, g, fig3_kappa, c), "nonaffinity",
+             param_title(dict(c=c), keys=("c",)), log2=True)
+    legend_extras(ax[1, 0])
+    fig.suptitle("Fig. 5: " + param_title(dict(W=W, kappa=fig3_kappa), keys=("W", "kappa")),
+                 fontsize="medium")
+    _outside_legend(fig, ax, ncols=3)
     save(fig, "fig5.png")
     for f in files:
         print(f"wrote {f}")

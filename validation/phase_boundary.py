@@ -159,6 +159,15 @@ def threshold_fit(summary, z_from=3.2):
     return out
 
 
+#: readable names of the estimators (figure legends)
+ESTIMATOR_NAMES = {
+    "peak_dGamma": r"peak of $\delta\Gamma$",
+    "crossover": r"$H_\mathrm{bend}/H = 1/2$",
+    "K_departure": r"$K$ leaves its bending plateau ($10\times$)",
+    "onset": r"onset: $\sigma_{xy} > 10^{-9}\,\mu/\ell_0$",
+}
+
+
 def plot(summary, path):
     """One panel per kappa; colour = estimator, marker and line style = W."""
     import matplotlib
@@ -166,14 +175,16 @@ def plot(summary, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from quasistatic.plots import LABELS, _outside_legend, param_title
+
     kappas = sorted({s["kappa"] for s in summary})
     Ws = sorted({s["W"] for s in summary})
     ests = list(ESTIMATORS_K) + ["onset"]
     colors = dict(zip(ests, ("C0", "C1", "C2", "C3")))
     markers = dict(zip(Ws, "os^Dv"))
     styles = dict(zip(Ws, ("-", "--", ":", "-.", "-")))
-    fig, axes = plt.subplots(1, len(kappas), figsize=(4.2 * len(kappas), 4), sharey=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(1, len(kappas), figsize=(4.2 * len(kappas), 4.8), sharey=True,
+                             squeeze=False, layout="constrained")
     for ax, kappa in zip(axes[0], kappas):
         for W, e in sorted({(s["W"], s["estimator"]) for s in summary if s["kappa"] == kappa}):
             pts = sorted((s for s in summary if (s["W"], s["kappa"], s["estimator"]) ==
@@ -181,14 +192,14 @@ def plot(summary, path):
             err = [0 if not np.isfinite(s["sem"]) else s["sem"] for s in pts]
             ax.errorbar([s["z"] for s in pts], [s["gamma_c"] for s in pts], yerr=err,
                         marker=markers.get(W, "o"), ls=styles.get(W, "-"), ms=3, capsize=2,
-                        color=colors.get(e, "k"), label=f"{e}, W={W}")
-        ax.set_title(f"kappa = {kappa:g}")
-        ax.set_xlabel("z")
+                        color=colors.get(e, "k"), label=f"{ESTIMATOR_NAMES.get(e, e)}, W = {W}")
+        ax.set_title(param_title(dict(kappa=kappa), keys=("kappa",)), fontsize="medium")
+        ax.set_xlabel(LABELS["z"])
         ax.set_yscale("log")
-        ax.legend(fontsize="x-small")
-    axes[0][0].set_ylabel(r"$\gamma_c$")
-    fig.suptitle("incremental-shear phase boundary (mean +- s.e. over realizations)")
-    fig.tight_layout()
+    axes[0][0].set_ylabel(r"$\gamma_c$ (strain at the rigidity transition)")
+    fig.suptitle("incremental-shear phase boundary; error bars: mean $\\pm$ 1 standard "
+                 "error over realizations", fontsize="medium")
+    _outside_legend(fig, axes, ncols=3)
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
@@ -208,6 +219,9 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="validation/out")
     ap.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    ap.add_argument("--plot-summary", metavar="SUMMARY.csv",
+                    help="only redraw the figure from a phase_boundary_summary.csv "
+                         "(e.g. docs/figures/) into OUT/phase_boundary.png")
     ap.add_argument("--resummarize", action="store_true",
                     help="recompute summary, z_c and figure from OUT/phase_boundary.csv")
     ap.add_argument("--append", action="store_true",
@@ -215,6 +229,16 @@ def main(argv=None):
                          "(a sample with the same W, kappa, z, seed is replaced), e.g. "
                          "--W 64 --kappa 1e-5 --append to add a size to a finished study")
     a = ap.parse_args(argv)
+    if a.plot_summary:
+        with open(a.plot_summary) as f:
+            summ = [{k: (v if k == "estimator" else float(v)) for k, v in r.items()}
+                    for r in csv.DictReader(f)]
+        for r in summ:
+            r["W"] = int(r["W"])
+        os.makedirs(a.out, exist_ok=True)
+        plot(summ, os.path.join(a.out, "phase_boundary.png"))
+        print("wrote", os.path.join(a.out, "phase_boundary.png"))
+        return 0
     if a.resummarize:
         return _write_outputs(a, _read_rows(a.out), seconds=None)
     if a.smoke:

@@ -51,10 +51,18 @@ def main(argv=None):
     ap.add_argument("--out", default="validation/out")
     ap.add_argument("--runs", default=None, help="run directory (default OUT/severing_runs)")
     ap.add_argument("--smoke", action="store_true")
+    ap.add_argument("--plot-csv", metavar="CSV",
+                    help="only redraw OUT/severing_vs_boundary.png from a "
+                         "severing_vs_boundary.csv (e.g. docs/figures/)")
     ap.add_argument("--append", action="store_true",
                     help="keep the rows of OUT/severing_vs_boundary.json for the sizes not "
                          "run now, e.g. --W 64 --W-feedback 64 --c 0 --kappa 1e-5 --append")
     a = ap.parse_args(argv)
+    if a.plot_csv:
+        os.makedirs(a.out, exist_ok=True)
+        plot_csv(a.plot_csv, os.path.join(a.out, "severing_vs_boundary.png"))
+        print("wrote", os.path.join(a.out, "severing_vs_boundary.png"))
+        return 0
     if a.smoke:
         a.W, a.gamma, a.kappa, a.c, a.seeds, a.z0, a.z_min = [8], [0.2], [1e-4], [50.0], 1, 4.2, 3.0
         a.W_feedback = [8]
@@ -129,32 +137,50 @@ def plot(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    from quasistatic.plots import LABELS, _outside_legend, tex_number
+
+    def lab(W, kappa, c=None):
+        s = rf"$W = {W}$, $\kappa = {tex_number(kappa)}$"
+        return s + (rf", $c = {c:g}$" if c is not None else "")
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 5.2), layout="constrained")
     for (W, kappa, c) in sorted({(r["W"], r["kappa"], r["c"]) for r in rows}):
         sel = sorted((r for r in rows if (r["W"], r["kappa"], r["c"]) == (W, kappa, c)),
                      key=lambda r: r["gamma"])
         g = [r["gamma"] for r in sel]
         ax[0].errorbar(g, [r["crossover"] for r in sel],
                        yerr=[np.nan_to_num(r["crossover_sem"]) for r in sel], marker="o",
-                       capsize=2, label=f"severing W={W} kappa={kappa:g} c={c:g}")
+                       capsize=2, label="severing: " + lab(W, kappa, c))
         if c == 0 and any(np.isfinite(r["z_c_boundary"]) for r in sel):
             ls = {16: ":", 32: "--", 64: "-."}.get(W, "-")
             ax[0].plot(g, [r["z_c_boundary"] for r in sel], color="k", ls=ls, lw=1,
-                       label=f"z_c(gamma) shear W={W} kappa={kappa:g}")
+                       label=r"$z_c(\gamma)$ of incremental shear: " + lab(W, kappa))
         if c != 0:
             ax[1].errorbar(g, [r.get("crossover_shift", np.nan) for r in sel],
                            yerr=[r.get("crossover_shift_sem", 0) for r in sel], marker="o",
-                           capsize=2, label=f"W={W} kappa={kappa:g} c={c:g}")
-    ax[0].set_xlabel(r"$\gamma$")
-    ax[0].set_ylabel(r"$z^*$ ($H_b/H_t$ = 1/2)")
-    ax[0].legend(fontsize="x-small")
+                           capsize=2, label="shift: " + lab(W, kappa, c))
+    ax[0].set_xlabel(LABELS["gamma"])
+    ax[0].set_ylabel(r"$z^*$ where $H_\mathrm{bend}/H = 1/2$")
+    ax[0].set_title("transition connectivity: severing vs. shear", fontsize="medium")
     ax[1].axhline(0, color="k", lw=0.5)
-    ax[1].set_xlabel(r"$\gamma$")
+    ax[1].set_xlabel(LABELS["gamma"])
     ax[1].set_ylabel(r"$z^*(c) - z^*(0)$")
-    ax[1].legend(fontsize="x-small")
-    fig.tight_layout()
+    ax[1].set_title(r"shift by force-dependent severing ($c$ in $1/\mu$)", fontsize="medium")
+    fig.suptitle(r"error bars: mean $\pm$ 1 standard error over realizations",
+                 fontsize="medium")
+    _outside_legend(fig, ax, ncols=2)
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def plot_csv(csv_path, path):
+    """Redraw the figure from a severing_vs_boundary.csv (e.g. docs/figures/)."""
+    with open(csv_path) as f:
+        rows = [{k: float(v) if v not in ("",) else np.nan for k, v in r.items()}
+                for r in csv.DictReader(f)]
+    for r in rows:
+        r["W"] = int(r["W"])
+    plot(rows, path)
 
 
 if __name__ == "__main__":

@@ -87,34 +87,66 @@ def run_case(W, z, kappa, gamma, start, seed, methods, max_seconds, writer, log=
                 break  # tighter tolerances would only take longer
 
 
+#: relative errors below this are not resolved: the reference is relaxed to ftol = 1e-12
+#: and its H and sigma_xy carry rounding of a sum over ~1e4 terms
+ERR_FLOOR = 1e-13
+
+
 def plot(csv_path, out_prefix):
+    """One figure per quantity (error of H, of sigma_xy, max |force|), one panel per case,
+    one legend for all panels; errors below :data:`ERR_FLOOR` are drawn on the floor with
+    open markers (not resolved), not as values."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from quasistatic.plots import _outside_legend, param_title
+
     rows = list(csv.DictReader(open(csv_path)))
     cases = sorted({(r["W"], r["z"], r["kappa"], r["gamma"], r["start"]) for r in rows})
-    for key, label in (("err_H", "relative error of H"), ("err_sigma", "relative error of sigma_xy"),
-                       ("fmax", "max |force|")):
+    specs = (("err_H", r"$|H - H_\mathrm{ref}|/H_\mathrm{ref}$", True),
+             ("err_sigma", r"$|\sigma_{xy} - \sigma_{xy}^\mathrm{ref}|/\sigma_{xy}^\mathrm{ref}$",
+              True),
+             ("fmax", r"$\max|f|$ at exit [$\mu$]", False))
+    for key, label, floored in specs:
         n = len(cases)
-        cols = min(4, n)
+        cols = min(2, n)
         nrows = int(np.ceil(n / cols))
-        fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3.2 * nrows), squeeze=False)
+        fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.9 * nrows + 1.0),
+                                 squeeze=False, layout="constrained")
         for ax, case in zip(axes.flat, cases):
-            for name in METHODS:
-                rr = [r for r in rows if (r["W"], r["z"], r["kappa"], r["gamma"], r["start"]) == case
-                      and r["method"] == name]
+            for i, name in enumerate(METHODS):
+                rr = [r for r in rows if (r["W"], r["z"], r["kappa"], r["gamma"], r["start"])
+                      == case and r["method"] == name]
                 if not rr:
                     continue
-                t = [float(r["time"]) for r in rr]
-                e = [max(float(r[key]), 1e-17) for r in rr]
-                ax.loglog(t, e, "o-", label=name, ms=3)
-            ax.set_title("W=%s z=%s k=%s g=%s %s" % case, fontsize=8)
-            ax.set_xlabel("wall time (s)")
-            ax.set_ylabel(label, fontsize=8)
-        axes.flat[0].legend(fontsize=6)
-        fig.tight_layout()
+                t = np.array([float(r["time"]) for r in rr])
+                e = np.array([float(r[key]) for r in rr])
+                color = f"C{i}"
+                if floored:
+                    low = e < ERR_FLOOR
+                    ax.loglog(t, np.maximum(e, ERR_FLOOR), "-", color=color, lw=1)
+                    ax.loglog(t[~low], e[~low], "o", color=color, ms=4, label=name)
+                    ax.loglog(t[low], np.full(low.sum(), ERR_FLOOR), "o", mfc="none",
+                              color=color, ms=5)
+                else:
+                    ax.loglog(t, e, "o-", color=color, ms=4, label=name)
+            if floored:
+                ax.set_ylim(bottom=ERR_FLOOR / 3)
+                ax.axhspan(ERR_FLOOR / 3, ERR_FLOOR, color="0.85", lw=0, zorder=0,
+                           label=r"not resolved ($< 10^{-13}$; open markers: on the floor)")
+            W, z, kappa, gamma, start = case
+            ax.set_title(param_title(dict(W=int(W), z=float(z), kappa=float(kappa),
+                                          gamma=float(gamma)), keys=("W", "z", "kappa", "gamma"))
+                         + f", {start} start", fontsize="medium")
+            ax.set_xlabel("wall time [s]")
+            ax.set_ylabel(label)
+        for ax in list(axes.flat)[n:]:
+            ax.set_visible(False)
+        fig.suptitle("work-precision of the relaxation methods (force tolerances "
+                     + ", ".join(f"{f:.0e}" for f in FTOLS) + ")", fontsize="medium")
+        _outside_legend(fig, axes, ncols=4)
         fig.savefig(f"{out_prefix}_{key}.png", dpi=110)
         plt.close(fig)
 
@@ -127,7 +159,15 @@ def main(argv=None):
     ap.add_argument("--max-seconds", type=float, default=30.0)
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--plot-only", metavar="CSV",
+                    help="only redraw OUT_{err_H,err_sigma,fmax}.png from a CSV "
+                         "(e.g. docs/figures/work_precision.csv)")
     a = ap.parse_args(argv)
+    if a.plot_only:
+        os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+        plot(a.plot_only, a.out)
+        print("wrote", a.out + "_{err_H,err_sigma,fmax}.png")
+        return
     if a.full:
         grid = itertools.product([32, 64, 128], [3.3, 3.6], [1e-5, 1e-4], [0.05, 0.2],
                                  ["cold", "warm"])
