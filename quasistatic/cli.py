@@ -157,16 +157,10 @@ def cmd_plot(args) -> int:
 
 
 def cmd_info(args) -> int:
-    import h5py
+    from .info import describe, format_text
 
-    with h5py.File(args.file, "r") as f:
-        def show(name, obj):
-            if isinstance(obj, h5py.Dataset):
-                print(f"  {name:32s} {obj.dtype} {obj.shape}")
-        print(f"{args.file}:")
-        for k, v in f.attrs.items():
-            print(f"  @{k} = {v}")
-        f.visititems(show)
+    d = describe(args.file)
+    print(json.dumps(d, indent=1) if args.json else format_text(d))
     return 0
 
 
@@ -292,8 +286,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_sweep_parser(sub)
 
-    i = sub.add_parser("info", help="list the attributes and datasets of an HDF5 file")
-    i.add_argument("file")
+    i = sub.add_parser("info", help="summarize a quasistatic HDF5 file",
+                       description="Summarize a quasistatic HDF5 file: for a severing run its "
+                                   "status, stop reason, parameters, events, relaxed rows, z "
+                                   "range and collapse, checkpoint and snapshots; for a "
+                                   "network, shear run or sweep summary what it holds; then "
+                                   "every dataset and root attribute.")
+    i.add_argument("file", metavar="FILE.h5")
+    i.add_argument("--json", action="store_true",
+                   help="print the summary as JSON (NaN as null) instead of text")
     i.set_defaults(func=cmd_info)
 
     return p

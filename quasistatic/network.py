@@ -74,6 +74,12 @@ class Network:
         if self.x is None:
             self.x = self.box.affine(self.lattice.X)
 
+    def __repr__(self) -> str:
+        # the arrays (positions, masks) are what a print should not show
+        return (f"Network(W={self.lattice.W}, z={self.z:.4f}, n_bonds={self.n_bonds}, "
+                f"n_nodes={self.n_nodes}, gamma={self.gamma:g}, kappa={self.kappa:g}, "
+                f"mu={self.mu:g})")
+
     # -- derived ------------------------------------------------------------------------
     @property
     def box(self) -> Box:

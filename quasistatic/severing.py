@@ -195,6 +195,12 @@ class SeverResult:
         """Only the rows at which the network was relaxed (all rows when c != 0)."""
         return self.records[self.records["relaxed"] == 1]
 
+    def __repr__(self) -> str:  # a summary, not the arrays
+        p = self.params
+        return (f"SeverResult(W={p.W}, gamma={p.gamma:g}, kappa={p.kappa:g}, c={p.c:g}, "
+                f"{len(self.records) - 1} events, stop={self.stop_reason!r}, "
+                f"path={self.path!r})")
+
 
 # ---------------------------------------------------------------------------------------
 # the driver

@@ -106,6 +106,12 @@ class ShearResult:
     timings: dict = field(default_factory=dict)
     n_refined: int = 0
 
+    def __repr__(self) -> str:
+        g = self.records["gamma"]
+        span = f"gamma {g[0]:.3g}..{g[-1]:.3g}, " if len(g) else ""
+        return (f"ShearResult({len(self.records)} steps, {span}{self.n_refined} refined, "
+                f"network={self.network!r})")
+
 
 def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10,
           refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10, method="newton",
