@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 import numpy as np
@@ -40,6 +41,11 @@ def _get_network(args):
                         seed=args.seed)
 
 
+#: units of the quantities ``relax`` reports (the package's units, docs/io.md)
+RELAX_UNITS = dict(sigma="mu/l0", H="mu*l0", fmax="mu", kappa="mu*l0^2", mu="mu",
+                   wall_time="s", gamma="1", z="1", nonaffinity="1", bend_fraction="1")
+
+
 def cmd_relax(args) -> int:
     from .io import save_network
     from .solvers import relax
@@ -51,10 +57,18 @@ def cmd_relax(args) -> int:
                 preconditioner=args.preconditioner)
     net.x = res.x.reshape(-1, 2)
     obs = observables(m, res.x, net.lattice.X)
+    from . import __version__
+    from .info import json_safe
+
     obs.update(success=bool(res.success), message=str(res.message), nit=int(res.nit),
                method=str(res.method_used), wall_time=float(res.time.get("total", np.nan)),
-               W=net.lattice.W, kappa=net.kappa, mu=net.mu)
-    text = json.dumps(obs, indent=2)
+               W=net.lattice.W, kappa=net.kappa, mu=net.mu,
+               seed=None if args.load else args.seed,
+               z_target=None if args.load else args.z, load=args.load,
+               package_version=__version__, units=RELAX_UNITS)
+    # strict JSON: NaN (e.g. the nonaffinity at gamma = 0) is written as null
+    text = json.dumps({k: json_safe(v) if not isinstance(v, dict) else v for k, v in obs.items()},
+                      indent=2, allow_nan=False)
     print(text)
     if args.json:
         with open(args.json, "w") as f:
@@ -129,7 +143,8 @@ def cmd_shear(args) -> int:
     net.set_gamma(0.0, affine=True)
     gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
     res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
-                preconditioner=args.preconditioner, out=args.out)
+                preconditioner=args.preconditioner, out=args.out,
+                progress=False if args.quiet else None)
     print(f"{'gamma':>10} {'sigma_xy':>11} {'K':>11} {'Hb/Ht':>7} {'dGamma':>10}")
     for r in res.records:
         print(f"{r['gamma']:10.4g} {r['sigma_xy']:11.4e} {r['K']:11.4e} "
@@ -162,6 +177,79 @@ def cmd_info(args) -> int:
     d = describe(args.file)
     print(json.dumps(d, indent=1) if args.json else format_text(d))
     return 0
+
+
+#: units appended to the help of every option that takes a quantity (by argparse dest)
+UNITS = {"W": "nodes", "z": "bonds per node", "z0": "bonds per node", "z_min": "bonds per node",
+         "gamma": "strain", "gamma_min": "strain", "gamma_max": "strain",
+         "kappa": "mu l0^2", "mu": "the unit of force", "c": "1/mu", "alpha0": "1/time",
+         "t_max": "1/alpha0", "sigma_min": "mu/l0", "ftol": "mu (force)",
+         "record_dz": "bonds per node", "timestep": "l0 sqrt(m/mu)"}
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help lines with their unit and default (and the choices argparse lists itself),
+    added where the line does not already say them."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if h == argparse.SUPPRESS or not action.option_strings:
+            return h
+        unit = UNITS.get(action.dest)
+        if unit and "[" not in h and unit not in h:
+            h = (h.replace(" (default", f" [{unit}] (default", 1) if "(default" in h
+                 else h + f" [{unit}]")
+        if ("default" not in h and action.nargs != 0
+                and not (action.default is None or action.default is False
+                         or action.default == argparse.SUPPRESS)):
+            h += " (default: %(default)s)"
+        return h
+
+
+def _finish_parser(sub) -> None:
+    """One pass over every subcommand: formatter, full choices, aliases (small and kept
+    apart from the argument definitions)."""
+    from .solvers.relax import METHODS, PRECONDITIONERS
+
+    described = {"method": "relaxation method", "preconditioner": "preconditioner of Newton's CG"}
+    for name, sp in sub.choices.items():
+        sp.formatter_class = _HelpFormatter
+        for act in sp._actions:
+            if act.dest in described and act.option_strings:
+                # the full list argparse accepts, shown by argparse itself
+                act.choices = act.choices or (METHODS if act.dest == "method"
+                                              else PRECONDITIONERS)
+                act.help = described[act.dest]
+            elif act.dest == "gamma" and name == "shear":
+                # the schedule starts from the unsheared network: --gamma is not used
+                act.help = argparse.SUPPRESS
+        # one vocabulary: --z is the connectivity everywhere (sever's --z0 stays an alias),
+        # -o/--out the primary output of every command that writes one
+        aliases = {"sever": {"z0": ["--z"]}, "plot": {"out": ["-o"]},
+                   "relax": {"json": ["-o", "--out"]}}
+        for dest, opts in aliases.get(name, {}).items():
+            act = next(a for a in sp._actions if a.dest == dest)
+            if dest == "z0":
+                act.metavar = "Z"
+            for o in reversed(opts):
+                if o not in sp._option_string_actions:
+                    act.option_strings.insert(0, o)
+                    sp._option_string_actions[o] = act
+
+
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def join_negative_numbers(argv: list[str]) -> list[str]:
+    """``--kappa -1e-5`` -> ``--kappa=-1e-5``: argparse reads a negative number in
+    exponent notation as an unknown flag ("expected one argument")."""
+    out = []
+    for tok in argv:
+        if (out and _NUMBER.match(tok) and out[-1].startswith("--") and "=" not in out[-1]):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -272,6 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("-o", "--out", default="shear.h5", help="HDF5 output (default shear.h5)")
     sh.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
     sh.add_argument("--no-plot", action="store_true", help="do not write figures")
+    sh.add_argument("--quiet", action="store_true", help="no progress bar")
     sh.set_defaults(func=cmd_shear)
 
     pl = sub.add_parser("plot", help="the paper's panels of severing runs as PNG",
@@ -297,12 +386,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the summary as JSON (NaN as null) instead of text")
     i.set_defaults(func=cmd_info)
 
+    _finish_parser(sub)
     return p
 
 
 def main(argv=None) -> int:
     p = build_parser()
-    args = p.parse_args(argv)
+    args = p.parse_args(join_negative_numbers(sys.argv[1:] if argv is None else list(argv)))
     if not getattr(args, "func", None):
         p.print_help()
         return 2

@@ -11,14 +11,14 @@ import math
 import numpy as np
 
 
-def _py(v):
+def json_safe(v):
     """A JSON-safe Python value: NaN/inf -> None, bytes -> str, numpy -> builtin."""
     if isinstance(v, bytes):
         return v.decode(errors="replace")
     if isinstance(v, np.ndarray):
-        return [_py(x) for x in v.tolist()]
+        return [json_safe(x) for x in v.tolist()]
     if isinstance(v, (list, tuple)):
-        return [_py(x) for x in v]
+        return [json_safe(x) for x in v]
     if isinstance(v, np.generic):
         v = v.item()
     if isinstance(v, float) and not math.isfinite(v):
@@ -36,8 +36,8 @@ def _record_table(f):
 def _run_summary(f) -> dict:
     a = f.attrs
     name, ds = _record_table(f)
-    out = dict(status=_py(a.get("status")), stop_reason=_py(a.get("stop_reason")),
-               parameters={k: _py(a[k]) for k in ("W", "z0", "gamma", "kappa", "mu", "c",
+    out = dict(status=json_safe(a.get("status")), stop_reason=json_safe(a.get("stop_reason")),
+               parameters={k: json_safe(a[k]) for k in ("W", "z0", "gamma", "kappa", "mu", "c",
                                                    "alpha0", "seed") if k in a})
     if ds is None:
         return out
@@ -52,17 +52,17 @@ def _run_summary(f) -> dict:
                  and bool(np.any((rec["n_bonds"] == 0) & (rec["z"] == 0))))
     live = rec["z"] > 0 if collapsed else np.ones(n, bool)
     out.update(relaxed_rows=int(relaxed.sum()), collapsed=collapsed,
-               t_final=_py(float(rec["t"][-1])) if "t" in cols else None,
-               z_range=[_py(float(rec["z"][live].max())), _py(float(rec["z"][live].min()))]
+               t_final=json_safe(float(rec["t"][-1])) if "t" in cols else None,
+               z_range=[json_safe(float(rec["z"][live].max())), json_safe(float(rec["z"][live].min()))]
                if live.any() else None)
     if "sigma_xy" in cols and (relaxed & live).any():
         r = rec[relaxed & live]  # states of a spanning network (not the collapse record)
-        out["sigma_xy_first_last"] = [_py(float(r["sigma_xy"][0])),
-                                      _py(float(r["sigma_xy"][-1]))]
+        out["sigma_xy_first_last"] = [json_safe(float(r["sigma_xy"][0])),
+                                      json_safe(float(r["sigma_xy"][-1]))]
     if "checkpoint" in f:
         ck = f["checkpoint"].attrs
-        out["checkpoint"] = dict(event=_py(ck.get("event")), t=_py(ck.get("t")),
-                                 rows=_py(ck.get("n_rows")))
+        out["checkpoint"] = dict(event=json_safe(ck.get("event")), t=json_safe(ck.get("t")),
+                                 rows=json_safe(ck.get("n_rows")))
     if "snapshots" in f and "event" in f["snapshots"]:
         out["snapshots"] = int(f["snapshots"]["event"].shape[0])
     return out
@@ -82,22 +82,22 @@ def describe(path) -> dict:
 
     with h5py.File(path, "r") as f:
         a = f.attrs
-        fmt = _py(a.get("format"))
+        fmt = json_safe(a.get("format"))
         if fmt == "quasistatic.sever":
             summary = _run_summary(f)
         elif fmt == "quasistatic.network":
-            summary = {k: _py(a[k]) for k in ("W", "z", "n_bonds", "n_nodes", "gamma", "kappa",
+            summary = {k: json_safe(a[k]) for k in ("W", "z", "n_bonds", "n_nodes", "gamma", "kappa",
                                                "mu") if k in a}
         elif fmt == "quasistatic.shear":
             rec = f["records"]
             g = rec.fields("gamma")[()] if len(rec) else np.zeros(0)
-            summary = dict(steps=int(len(rec)), n_refined=_py(a.get("n_refined")),
-                           gamma_range=[_py(float(g.min())), _py(float(g.max()))] if len(g)
+            summary = dict(steps=int(len(rec)), n_refined=json_safe(a.get("n_refined")),
+                           gamma_range=[json_safe(float(g.min())), json_safe(float(g.max()))] if len(g)
                            else None,
-                           parameters={k: _py(a[k]) for k in ("W", "z", "kappa", "mu") if k in a})
+                           parameters={k: json_safe(a[k]) for k in ("W", "z", "kappa", "mu") if k in a})
         elif fmt == "quasistatic.sweep_summary":
             grid = f["grid"][()]
-            summary = dict(protocol=_py(a.get("protocol")), axis=_py(a.get("axis")),
+            summary = dict(protocol=json_safe(a.get("protocol")), axis=json_safe(a.get("axis")),
                            grid_points=int(len(grid)), bins=int(len(f["centers"])),
                            runs=int(grid["n_realizations"].sum()),
                            collapsed=(int(grid["n_collapsed"].sum())
@@ -113,8 +113,8 @@ def describe(path) -> dict:
                                       shape=list(obj.shape))
 
         f.visititems(visit)
-        return dict(path=str(path), format=fmt, package_version=_py(a.get("package_version")),
-                    summary=summary, attrs={k: _py(v) for k, v in a.items()},
+        return dict(path=str(path), format=fmt, package_version=json_safe(a.get("package_version")),
+                    summary=summary, attrs={k: json_safe(v) for k, v in a.items()},
                     datasets=datasets)
 
 
