@@ -22,6 +22,7 @@ lets :func:`load_network` rebuild the exact :class:`~quasistatic.network.Network
 """
 from __future__ import annotations
 
+import json
 import os
 
 import h5py
@@ -32,6 +33,22 @@ from .lattice import triangular_lattice
 from .network import Network
 
 NETWORK_FORMAT = "quasistatic.network"
+
+#: units and description of every dataset of a network group (stored as their attributes)
+NETWORK_DATASETS = {
+    "reference_positions": ("l0", "unsheared lattice positions X, shape (N, 2)"),
+    "positions": ("l0", "current node positions x (unwrapped), shape (N, 2)"),
+    "lattice_active": ("1", "which lattice bonds exist, shape (3N,)"),
+    "bonds": ("1", "node indices (i, j) of the existing bonds, shape (M, 2)"),
+    "images": ("1", "image offsets (nx, ny) of each bond: d = x_j - x_i + h @ (nx, ny)"),
+    "rest_lengths": ("l0", "rest length l0 of each bond, shape (M,)"),
+    "tensions": ("mu", "bond tension mu (l - l0)/l0 at the stored positions, shape (M,)"),
+    "triplets": ("1", "nodes (i, j, k) of the bending triplets, shape (T, 3)"),
+    "triplet_images": ("1", "image offsets of bond i->j and of bond j->k, shape (T, 2, 2)"),
+    "triplet_lbar": ("l0", "(l0_ij + l0_jk)/2 of each triplet, shape (T,)"),
+    "triplet_phi0": ("rad", "rest turning angle of each triplet (0 = straight), shape (T,)"),
+    "box": ("l0", "box matrix h = [[Lx, gamma*Ly], [0, Ly]], shape (2, 2)"),
+}
 
 
 def write_network(group: h5py.Group, net: Network) -> None:
@@ -55,7 +72,8 @@ def write_network(group: h5py.Group, net: Network) -> None:
     for k, v in data.items():
         if k in group:
             del group[k]
-        group.create_dataset(k, data=np.asarray(v))
+        ds = group.create_dataset(k, data=np.asarray(v))
+        ds.attrs["units"], ds.attrs["description"] = NETWORK_DATASETS[k]
     group.attrs.update(dict(format=NETWORK_FORMAT, format_version=1,
                             package_version=__version__, W=net.lattice.W,
                             Lx=m.box.Lx, Ly=m.box.Ly, gamma=net.gamma, mu=net.mu,
@@ -325,7 +343,15 @@ def write_shear(path, result, options: dict) -> None:
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs.update(attrs)
-            f.create_dataset("records", data=result.records, maxshape=(None,), chunks=True)
+            ds = f.create_dataset("records", data=result.records, maxshape=(None,),
+                                  chunks=True)
+            from .shear import SHEAR_COLUMNS
+
+            # per column (JSON, as compound columns cannot carry attributes themselves)
+            ds.attrs["description"] = "one row per strain step of the incremental shear"
+            ds.attrs["units"] = json.dumps({k: v[0] for k, v in SHEAR_COLUMNS.items()})
+            ds.attrs["column_descriptions"] = json.dumps({k: v[1]
+                                                          for k, v in SHEAR_COLUMNS.items()})
             write_network(f.create_group("network"), net)
         os.replace(tmp, path)
     finally:

@@ -35,6 +35,27 @@ SHEAR_FIELDS = [
     ("lr_cg_iters", "i8"), ("relax_time", "f8"), ("z", "f8"),
 ]
 SHEAR_DTYPE = np.dtype(SHEAR_FIELDS)
+#: units and meaning of every column (written with the records; docs/io.md)
+SHEAR_COLUMNS = {
+    "gamma": ("1", "applied simple shear strain"),
+    "sigma_xx": ("mu/l0", "stress tensor xx at the minimum"),
+    "sigma_xy": ("mu/l0", "shear stress at the minimum"),
+    "sigma_yx": ("mu/l0", "stress tensor yx at the minimum"),
+    "sigma_yy": ("mu/l0", "stress tensor yy at the minimum"),
+    "K": ("mu/l0", "differential shear modulus d sigma_xy / d gamma (linear response)"),
+    "H_stretch": ("mu*l0", "stretching energy"),
+    "H_bend": ("mu*l0", "bending energy"),
+    "H_total": ("mu*l0", "total energy"),
+    "bend_fraction": ("1", "H_bend / H_total"),
+    "nonaffinity": ("1", "nonaffinity Gamma"),
+    "diff_nonaffinity": ("1", "differential nonaffinity dGamma"),
+    "fmax": ("mu", "largest force component left by the relaxation"),
+    "converged": ("1", "1 if the relaxation reached a minimum"),
+    "nit": ("1", "solver iterations"),
+    "lr_cg_iters": ("1", "CG iterations of the linear response"),
+    "relax_time": ("s", "wall time of the relaxation"),
+    "z": ("1", "connectivity"),
+}
 
 
 def linear_response(model, x, *, rtol=1e-10, maxiter=50):

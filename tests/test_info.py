@@ -58,3 +58,22 @@ def test_reprs_are_short_summaries():
 
     r = repr(shear(net.copy(), [0.01, 0.02]))
     assert r.startswith("ShearResult(2 steps") and len(r) < 300
+
+
+def test_network_and_shear_files_carry_units_and_descriptions(tmp_path):
+    import h5py
+
+    from quasistatic.shear import SHEAR_DTYPE, shear
+
+    net = qs.make_network(8, 3.8, kappa=1e-4, seed=0)
+    qs.save_network(tmp_path / "n.h5", net)
+    with h5py.File(tmp_path / "n.h5") as f:
+        for name, ds in f.items():
+            assert ds.attrs["units"] and ds.attrs["description"], name
+        assert f["tensions"].attrs["units"] == "mu" and f["positions"].attrs["units"] == "l0"
+    shear(net.copy(), [0.01, 0.02], out=str(tmp_path / "s.h5"))
+    with h5py.File(tmp_path / "s.h5") as f:
+        units = json.loads(f["records"].attrs["units"])
+        desc = json.loads(f["records"].attrs["column_descriptions"])
+    assert set(units) == set(desc) == set(SHEAR_DTYPE.names)
+    assert units["K"] == "mu/l0" and units["sigma_xy"] == "mu/l0"
