@@ -233,7 +233,7 @@ def main(argv=None):
     legend_extras(ax[1, 0])
     fig.suptitle("Fig. 4: " + param_title(dict(W=W4, c=0.0), keys=("W", "c")),
                  fontsize="medium")
-    _outside_legend(fig, ax, ncols=3)
+    _outside_legend(fig, ax, ncols=3 if len(kappas) > 1 else 1)  # narrow: one column
     save(fig, "fig4.png")
 
     # ---- figure 5
