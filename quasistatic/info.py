@@ -36,9 +36,10 @@ def _record_table(f):
 def _run_summary(f) -> dict:
     a = f.attrs
     name, ds = _record_table(f)
-    out = dict(status=json_safe(a.get("status")), stop_reason=json_safe(a.get("stop_reason")),
+    out = dict(status=json_safe(a.get("status")),
+               stop_reason=json_safe(a.get("stop_reason")),
                parameters={k: json_safe(a[k]) for k in ("W", "z0", "gamma", "kappa", "mu", "c",
-                                                   "alpha0", "seed") if k in a})
+                                                        "alpha0", "seed") if k in a})
     if ds is None:
         return out
     cols = [c for c in ("t", "z", "n_bonds", "relaxed", "sigma_xy") if c in ds.dtype.names]
@@ -53,8 +54,8 @@ def _run_summary(f) -> dict:
     live = rec["z"] > 0 if collapsed else np.ones(n, bool)
     out.update(relaxed_rows=int(relaxed.sum()), collapsed=collapsed,
                t_final=json_safe(float(rec["t"][-1])) if "t" in cols else None,
-               z_range=[json_safe(float(rec["z"][live].max())), json_safe(float(rec["z"][live].min()))]
-               if live.any() else None)
+               z_range=([json_safe(float(rec["z"][live].max())),
+                         json_safe(float(rec["z"][live].min()))] if live.any() else None))
     if "sigma_xy" in cols and (relaxed & live).any():
         r = rec[relaxed & live]  # states of a spanning network (not the collapse record)
         out["sigma_xy_first_last"] = [json_safe(float(r["sigma_xy"][0])),
@@ -86,15 +87,16 @@ def describe(path) -> dict:
         if fmt == "quasistatic.sever":
             summary = _run_summary(f)
         elif fmt == "quasistatic.network":
-            summary = {k: json_safe(a[k]) for k in ("W", "z", "n_bonds", "n_nodes", "gamma", "kappa",
-                                               "mu") if k in a}
+            summary = {k: json_safe(a[k]) for k in ("W", "z", "n_bonds", "n_nodes", "gamma",
+                                                    "kappa", "mu") if k in a}
         elif fmt == "quasistatic.shear":
             rec = f["records"]
             g = rec.fields("gamma")[()] if len(rec) else np.zeros(0)
             summary = dict(steps=int(len(rec)), n_refined=json_safe(a.get("n_refined")),
-                           gamma_range=[json_safe(float(g.min())), json_safe(float(g.max()))] if len(g)
-                           else None,
-                           parameters={k: json_safe(a[k]) for k in ("W", "z", "kappa", "mu") if k in a})
+                           gamma_range=([json_safe(float(g.min())), json_safe(float(g.max()))]
+                                        if len(g) else None),
+                           parameters={k: json_safe(a[k]) for k in ("W", "z", "kappa", "mu")
+                                       if k in a})
         elif fmt == "quasistatic.sweep_summary":
             grid = f["grid"][()]
             summary = dict(protocol=json_safe(a.get("protocol")), axis=json_safe(a.get("axis")),
