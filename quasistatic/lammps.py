@@ -36,7 +36,8 @@ Other differences: LAMMPS finds bond vectors by the closest image (right while e
 is shorter than half the box, which holds for lattice bonds at moderate strain), and it
 reports the pressure ``p_ab = -sigma_ab`` (2D: divided by the area ``Lx*Ly``).  The tilted
 box ``xy = gamma*Ly`` may exceed ``Lx/2``: LAMMPS since 22Dec2022 accepts it (with a warning);
-older versions need ``box tilt large`` before ``read_data``.
+older versions need ``box tilt large`` before ``read_data``, which the script then contains
+(checked with LAMMPS 20220106 of Debian 12 and 2025.7.22 of PyPI).
 
 Running LAMMPS from Python
 --------------------------
@@ -229,6 +230,11 @@ def export_lammps(net: Network, prefix, *, angle: str = "exact", minimize: str =
         angle_style = "angle_style harmonic"
         angle_coeffs = "\n".join(f"angle_coeff {t + 1} {_fmt(K)} 180.0"
                                  for t, K in enumerate(aK))
+    # |xy| > Lx/2: LAMMPS before 22Dec2022 (e.g. Debian's 20220106) stops with "Triclinic box
+    # skew is too large" unless told otherwise; later versions accept the box and only say
+    # that the box command is ignored
+    tilt = ('# |xy| > Lx/2: needed by LAMMPS before 22Dec2022, ignored (with a message) after\n'
+            'box tilt large\n') if abs(xy) > 0.5 * box.Lx else ""
     if minimize == "none":
         mini = ""
     else:
@@ -251,8 +257,7 @@ boundary p p p
 atom_style angle
 bond_style harmonic
 {angle_style}
-# LAMMPS older than 22Dec2022: add "box tilt large" here when |xy| > Lx/2
-read_data {os.path.basename(data)}
+{tilt}read_data {os.path.basename(data)}
 # expected warnings: "Inconsistent image flags" (the bonds of a network that spans the box
 # cross it), "Triclinic box skew is large" (gamma > 0.577), "No fixes with time integration"
 {angle_coeffs}
@@ -260,6 +265,7 @@ pair_style zero 1.0
 pair_coeff * *
 comm_modify cutoff {cutoff:.6g}
 neighbor 0.3 bin
+neigh_modify every 1 delay 0 check yes
 fix 2d all enforce2d
 # the virial part of the pressure only (no kinetic term): sigma_ab = -c_vir[ab]
 compute vir all pressure NULL virial

@@ -5,6 +5,9 @@ bond and angle styles, its virial and its minimum-image bond vectors.  The compa
 made at the package's minimum, where the floor LAMMPS puts on sin(theta) matters most
 (forces there are zero, so any force LAMMPS reports is its error).
 """
+import os
+import re
+
 import numpy as np
 import pytest
 
@@ -82,7 +85,10 @@ def test_export_files_are_consistent(tmp_path, near_straight):
     # the styles must come before read_data (LAMMPS rejects coefficients without a style)
     assert script.index("bond_style") < script.index("read_data")
     assert script.index("angle_style") < script.index("read_data")
-    assert "timestep" in script and "box tilt" not in script.replace('"box tilt large"', "")
+    assert "timestep" in script and "box tilt" not in script  # small tilt: not needed
+    big = qs.make_network(6, 4.0, kappa=1e-2, gamma=0.7, seed=0)  # xy > Lx/2
+    s_big = open(export_lammps(big, tmp_path / "b").input).read()
+    assert s_big.index("box tilt large") < s_big.index("read_data")
     h = export_lammps(net, tmp_path / "h", angle="harmonic")
     assert h.table is None and f"{T} angles" in open(h.data).read()
 
@@ -145,3 +151,54 @@ def test_lammps_minimizer_finds_the_package_minimum(tmp_path):
     H = ref["H_stretch"] + ref["H_bend"]
     assert out["H"] == pytest.approx(H, rel=1e-10)
     assert out["sigma"][0, 1] == pytest.approx(ref["sigma"][0, 1], rel=1e-7)
+
+
+def lammps_executables():
+    """Every ``lmp`` found: on PATH, the Debian package's, the lammps wheel's in this env."""
+    import shutil
+    import sys
+
+    cands = [shutil.which("lmp"), "/usr/bin/lmp", os.path.join(sys.prefix, "bin", "lmp")]
+    seen, out = set(), []
+    for c in cands:
+        if c and os.path.exists(c) and os.path.realpath(c) not in seen:
+            seen.add(os.path.realpath(c))
+            out.append(c)
+    return out
+
+
+def run_lmp(exe, files):
+    """``lmp -in PREFIX.in`` as a user runs it: the printed quasistatic-check lines."""
+    import subprocess
+
+    r = subprocess.run([exe, "-in", os.path.basename(files.input), "-log", "none"],
+                       cwd=os.path.dirname(os.path.abspath(files.input)), capture_output=True,
+                       text=True, timeout=300)
+    if r.returncode != 0 and "error while loading shared libraries" in r.stderr:
+        pytest.skip(f"{exe} cannot start here: {r.stderr.strip()[:100]}")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    res = {}
+    for line in r.stdout.splitlines():
+        if line.startswith("quasistatic-check"):
+            tag = line.split(":")[0].split()[1]
+            vals = dict(re.findall(r"(\w+) = (\S+)", line))
+            res[tag] = {k: float(v) for k, v in vals.items()}
+    return res
+
+
+@pytest.mark.skipif(not lammps_executables(), reason="no lmp executable")
+@pytest.mark.parametrize("exe", lammps_executables() or ["none"])
+def test_the_script_runs_as_written(tmp_path, exe):
+    """The exported files, run by `lmp -in` of every LAMMPS installed (versions before and
+    after 22Dec2022: box tilt), print the package's numbers at its minimum."""
+    net = relaxed(8, 4.2, 1e-2, 0.7, 2)  # xy > Lx/2
+    ref = package_numbers(net)
+    files = export_lammps(net, tmp_path / "n", minimize="cg")
+    out = run_lmp(exe, files)
+    for tag in ("exported", "minimized"):
+        o = out[tag]
+        assert o["H_stretch"] == pytest.approx(ref["H_stretch"], rel=1e-10)
+        assert o["H_bend"] == pytest.approx(ref["H_bend"], rel=1e-10)
+        assert o["sigma_xy"] == pytest.approx(ref["sigma"][0, 1], rel=1e-10)
+        assert o["sigma_xx"] == pytest.approx(ref["sigma"][0, 0], rel=1e-10)
+        assert o["fmax"] < 1e-10  # LAMMPS's largest force component at the minimum
