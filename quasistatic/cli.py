@@ -18,7 +18,9 @@ import sys
 import numpy as np
 
 
-def _network_args(p: argparse.ArgumentParser, *, W=16, z=3.6, gamma=0.1, kappa=1e-5):
+def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
+    # the defaults of `sever` (one network means the same in every command); `shear` keeps
+    # z = 3.3, below isostaticity, so that its stiffening transition lies in its schedule
     g = p.add_argument_group("network (ignored with --load)")
     g.add_argument("--W", type=int, default=W, help=f"lattice width, even >= 4 (default {W})")
     g.add_argument("--z", type=float, default=z, help=f"target connectivity in (0, 6] (default {z})")
@@ -175,7 +177,10 @@ def cmd_info(args) -> int:
     from .info import describe, format_text
 
     d = describe(args.file)
-    print(json.dumps(d, indent=1) if args.json else format_text(d))
+    try:
+        print(json.dumps(d, indent=1) if args.json else format_text(d))
+    except BrokenPipeError:  # `quasistatic info f.h5 | head`: the reader has had enough
+        sys.stderr.close()
     return 0
 
 

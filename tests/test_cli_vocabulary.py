@@ -89,3 +89,14 @@ def test_shear_hides_the_unused_gamma_and_takes_quiet():
     sp = subparsers()["shear"]
     assert "--gamma GAMMA" not in sp.format_help()
     assert sp.parse_args(["--quiet"]).quiet
+
+
+def test_same_defaults_where_the_meaning_is_the_same():
+    sp = subparsers()
+    sever = sp["sever"].parse_args([])
+    for cmd in ("relax", "export"):
+        a = sp[cmd].parse_args([])
+        assert (a.W, a.z, a.gamma, a.kappa, a.mu, a.seed) == \
+            (sever.W, sever.z0, sever.gamma, sever.kappa, sever.mu, sever.seed), cmd
+        assert a.ftol == sever.ftol
+    assert sp["shear"].parse_args([]).W == sever.W
