@@ -96,6 +96,10 @@ def cmd_export(args) -> int:
         files = export_lammps(net, args.lammps, angle=args.angle, minimize=args.minimize,
                               ftol=args.ftol)
         print("wrote " + " ".join(f for f in files if f))
+        if args.check:
+            return _check_in_lammps(net, files)
+    elif args.check:
+        raise ValueError("check: give --lammps PREFIX (the files LAMMPS runs)")
     if args.h5:
         save_network(args.h5, net)
         print(f"wrote {args.h5}")
@@ -103,6 +107,32 @@ def cmd_export(args) -> int:
         print("nothing to export: give --lammps PREFIX and/or --h5 FILE", file=sys.stderr)
         return 2
     return 0
+
+
+def _check_in_lammps(net, files) -> int:
+    """Run the exported input in LAMMPS (Python module) and compare with the package."""
+    from .lammps import lammps_evaluate
+    from .stress import stress_tensor
+
+    out = lammps_evaluate(files)
+    m = net.model()
+    x = net.x.ravel()
+    es, eb = m.energy_parts(x)
+    f = -m.gradient(x).reshape(-1, 2)[m.used]
+    rows = [("H_stretch [mu l0]", es, out["H_stretch"]), ("H_bend [mu l0]", eb, out["H_bend"]),
+            ("sigma_xy [mu/l0]", stress_tensor(m, x)[0, 1], out["sigma"][0, 1]),
+            ("max|f| [mu]", float(np.abs(f).max()), float(np.abs(out["forces"]).max()))]
+    print(f"{'':18s} {'quasistatic':>24s} {'LAMMPS':>24s} {'difference':>10s}")
+    for name, a, b in rows:
+        print(f"{name:18s} {a:24.17g} {b:24.17g} {b - a:10.2e}")
+    dforce = float(np.abs(out["forces"] - f).max())
+    print(f"{'max|f_L - f_q|':18s} {dforce:24.3e}")
+    scale = max(abs(rows[0][1]) + abs(rows[1][1]), 1e-300)
+    ok = (all(abs(b - a) <= 1e-10 * scale for _, a, b in rows[:2])
+          and abs(rows[2][2] - rows[2][1]) <= 1e-10 * max(abs(rows[2][1]), 1e-300)
+          and dforce <= 1e-10)
+    print("agree to 1e-10" if ok else "DIFFER by more than 1e-10")
+    return 0 if ok else 1
 
 
 def cmd_sever(args) -> int:
@@ -298,6 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--ftol", type=float, default=1e-10,
                    help="force tolerance [mu], max component, of --relax and of LAMMPS's "
                         "minimize (default 1e-10)")
+    e.add_argument("--check", action="store_true",
+                   help="run the exported input in LAMMPS (pip install quasistatic[lammps]) "
+                        "and compare energies, stress and forces with quasistatic's; exit 1 "
+                        "if they differ by more than 1e-10")
     e.add_argument("--h5", metavar="NET.h5", help="write the network as HDF5")
     e.set_defaults(func=cmd_export)
 

@@ -202,3 +202,16 @@ def test_the_script_runs_as_written(tmp_path, exe):
         assert o["sigma_xy"] == pytest.approx(ref["sigma"][0, 1], rel=1e-10)
         assert o["sigma_xx"] == pytest.approx(ref["sigma"][0, 0], rel=1e-10)
         assert o["fmax"] < 1e-10  # LAMMPS's largest force component at the minimum
+
+
+@needs_lammps
+def test_export_check_command(tmp_path, capsys):
+    from quasistatic.cli import main
+
+    args = ["export", "--W", "16", "--z", "4.4", "--kappa", "1e-2", "--gamma", "0.05",
+            "--seed", "1", "--relax", "--check", "--lammps"]
+    assert main(args + [str(tmp_path / "e")]) == 0
+    assert "agree to 1e-10" in capsys.readouterr().out
+    # the stock style's force error is caught
+    assert main(args + [str(tmp_path / "h"), "--angle", "harmonic"]) == 1
+    assert "DIFFER" in capsys.readouterr().out
