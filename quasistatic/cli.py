@@ -261,7 +261,7 @@ def _finish_parser(sub) -> None:
         # one vocabulary: --z is the connectivity everywhere (sever's --z0 stays an alias),
         # -o/--out the primary output of every command that writes one
         aliases = {"sever": {"z0": ["--z"]}, "plot": {"out": ["-o"]},
-                   "relax": {"json": ["-o", "--out"]}}
+                   "sweep": {"out": ["-o"]}, "relax": {"json": ["-o", "--out"]}}
         for dest, opts in aliases.get(name, {}).items():
             act = next(a for a in sp._actions if a.dest == dest)
             if dest == "z0":

@@ -49,7 +49,7 @@ def test_one_name_for_z():
 
 def test_o_is_the_primary_output(tmp_path):
     p = build_parser()
-    for cmd in (["sever"], ["shear"], ["plot", "f.h5"], ["relax"]):
+    for cmd in (["sever"], ["shear"], ["plot", "f.h5"], ["relax"], ["sweep", "s.toml"]):
         a = p.parse_args(cmd + ["-o", "X"])
         assert "X" in (getattr(a, "out", None), getattr(a, "json", None))
     out = tmp_path / "obs.json"
