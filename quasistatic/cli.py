@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 import numpy as np
 
 
-def _network_args(p: argparse.ArgumentParser, *, W=16, z=3.6, gamma=0.1, kappa=1e-5):
+def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
+    # the defaults of `sever` (one network means the same in every command); `shear` keeps
+    # z = 3.3, below isostaticity, so that its stiffening transition lies in its schedule
     g = p.add_argument_group("network (ignored with --load)")
     g.add_argument("--W", type=int, default=W, help=f"lattice width, even >= 4 (default {W})")
     g.add_argument("--z", type=float, default=z, help=f"target connectivity in (0, 6] (default {z})")
@@ -40,6 +43,11 @@ def _get_network(args):
                         seed=args.seed)
 
 
+#: units of the quantities ``relax`` reports (the package's units, docs/io.md)
+RELAX_UNITS = dict(sigma="mu/l0", H="mu*l0", fmax="mu", kappa="mu*l0^2", mu="mu",
+                   wall_time="s", gamma="1", z="1", nonaffinity="1", bend_fraction="1")
+
+
 def cmd_relax(args) -> int:
     from .io import save_network
     from .solvers import relax
@@ -51,10 +59,18 @@ def cmd_relax(args) -> int:
                 preconditioner=args.preconditioner)
     net.x = res.x.reshape(-1, 2)
     obs = observables(m, res.x, net.lattice.X)
+    from . import __version__
+    from .info import json_safe
+
     obs.update(success=bool(res.success), message=str(res.message), nit=int(res.nit),
                method=str(res.method_used), wall_time=float(res.time.get("total", np.nan)),
-               W=net.lattice.W, kappa=net.kappa, mu=net.mu)
-    text = json.dumps(obs, indent=2)
+               W=net.lattice.W, kappa=net.kappa, mu=net.mu,
+               seed=None if args.load else args.seed,
+               z_target=None if args.load else args.z, load=args.load,
+               package_version=__version__, units=RELAX_UNITS)
+    # strict JSON: NaN (e.g. the nonaffinity at gamma = 0) is written as null
+    text = json.dumps({k: json_safe(v) if not isinstance(v, dict) else v for k, v in obs.items()},
+                      indent=2, allow_nan=False)
     print(text)
     if args.json:
         with open(args.json, "w") as f:
@@ -68,9 +84,22 @@ def cmd_export(args) -> int:
     from .io import export_lammps, save_network
 
     net = _get_network(args)
+    if args.relax:  # export the package's minimum, the state to cross-check in LAMMPS
+        from .solvers import relax
+
+        res = relax(net.model(), net.x.ravel(), ftol=args.ftol)
+        if not res.success:
+            print(f"relax failed: {res.message}", file=sys.stderr)
+            return 1
+        net.x = res.x.reshape(-1, 2)
     if args.lammps:
-        data, inp = export_lammps(net, args.lammps)
-        print(f"wrote {data} and {inp}")
+        files = export_lammps(net, args.lammps, angle=args.angle, minimize=args.minimize,
+                              ftol=args.ftol)
+        print("wrote " + " ".join(f for f in files if f))
+        if args.check:
+            return _check_in_lammps(net, files)
+    elif args.check:
+        raise ValueError("check: give --lammps PREFIX (the files LAMMPS runs)")
     if args.h5:
         save_network(args.h5, net)
         print(f"wrote {args.h5}")
@@ -78,6 +107,32 @@ def cmd_export(args) -> int:
         print("nothing to export: give --lammps PREFIX and/or --h5 FILE", file=sys.stderr)
         return 2
     return 0
+
+
+def _check_in_lammps(net, files) -> int:
+    """Run the exported input in LAMMPS (Python module) and compare with the package."""
+    from .lammps import lammps_evaluate
+    from .stress import stress_tensor
+
+    out = lammps_evaluate(files)
+    m = net.model()
+    x = net.x.ravel()
+    es, eb = m.energy_parts(x)
+    f = -m.gradient(x).reshape(-1, 2)[m.used]
+    rows = [("H_stretch [mu l0]", es, out["H_stretch"]), ("H_bend [mu l0]", eb, out["H_bend"]),
+            ("sigma_xy [mu/l0]", stress_tensor(m, x)[0, 1], out["sigma"][0, 1]),
+            ("max|f| [mu]", float(np.abs(f).max()), float(np.abs(out["forces"]).max()))]
+    print(f"{'':18s} {'quasistatic':>24s} {'LAMMPS':>24s} {'difference':>10s}")
+    for name, a, b in rows:
+        print(f"{name:18s} {a:24.17g} {b:24.17g} {b - a:10.2e}")
+    dforce = float(np.abs(out["forces"] - f).max())
+    print(f"{'max|f_L - f_q|':18s} {dforce:24.3e}")
+    scale = max(abs(rows[0][1]) + abs(rows[1][1]), 1e-300)
+    ok = (all(abs(b - a) <= 1e-10 * scale for _, a, b in rows[:2])
+          and abs(rows[2][2] - rows[2][1]) <= 1e-10 * max(abs(rows[2][1]), 1e-300)
+          and dforce <= 1e-10)
+    print("agree to 1e-10" if ok else "DIFFER by more than 1e-10")
+    return 0 if ok else 1
 
 
 def cmd_sever(args) -> int:
@@ -120,7 +175,8 @@ def cmd_shear(args) -> int:
     net.set_gamma(0.0, affine=True)
     gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
     res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
-                preconditioner=args.preconditioner, out=args.out)
+                preconditioner=args.preconditioner, out=args.out,
+                progress=False if args.quiet else None)
     print(f"{'gamma':>10} {'sigma_xy':>11} {'K':>11} {'Hb/Ht':>7} {'dGamma':>10}")
     for r in res.records:
         print(f"{r['gamma']:10.4g} {r['sigma_xy']:11.4e} {r['K']:11.4e} "
@@ -129,7 +185,8 @@ def cmd_shear(args) -> int:
     if not args.no_plot:
         from .plots import plot_shear
 
-        for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs"):
+        for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs",
+                            params=dict(W=net.lattice.W, z=round(net.z, 4), kappa=net.kappa)):
             print(f"wrote {f}")
     return 0
 
@@ -147,17 +204,87 @@ def cmd_plot(args) -> int:
 
 
 def cmd_info(args) -> int:
-    import h5py
+    from .info import describe, format_text
 
-    with h5py.File(args.file, "r") as f:
-        def show(name, obj):
-            if isinstance(obj, h5py.Dataset):
-                print(f"  {name:32s} {obj.dtype} {obj.shape}")
-        print(f"{args.file}:")
-        for k, v in f.attrs.items():
-            print(f"  @{k} = {v}")
-        f.visititems(show)
+    d = describe(args.file)
+    try:
+        print(json.dumps(d, indent=1) if args.json else format_text(d))
+    except BrokenPipeError:  # `quasistatic info f.h5 | head`: the reader has had enough
+        sys.stderr.close()
     return 0
+
+
+#: units appended to the help of every option that takes a quantity (by argparse dest)
+UNITS = {"W": "nodes", "z": "bonds per node", "z0": "bonds per node", "z_min": "bonds per node",
+         "gamma": "strain", "gamma_min": "strain", "gamma_max": "strain",
+         "kappa": "mu l0^2", "mu": "the unit of force", "c": "1/mu", "alpha0": "1/time",
+         "t_max": "1/alpha0", "sigma_min": "mu/l0", "ftol": "mu (force)",
+         "record_dz": "bonds per node", "timestep": "l0 sqrt(m/mu)"}
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help lines with their unit and default (and the choices argparse lists itself),
+    added where the line does not already say them."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if h == argparse.SUPPRESS or not action.option_strings:
+            return h
+        unit = UNITS.get(action.dest)
+        if unit and "[" not in h and unit not in h:
+            h = (h.replace(" (default", f" [{unit}] (default", 1) if "(default" in h
+                 else h + f" [{unit}]")
+        if ("default" not in h and action.nargs != 0
+                and not (action.default is None or action.default is False
+                         or action.default == argparse.SUPPRESS)):
+            h += " (default: %(default)s)"
+        return h
+
+
+def _finish_parser(sub) -> None:
+    """One pass over every subcommand: formatter, full choices, aliases (small and kept
+    apart from the argument definitions)."""
+    from .solvers.relax import METHODS, PRECONDITIONERS
+
+    described = {"method": "relaxation method", "preconditioner": "preconditioner of Newton's CG"}
+    for name, sp in sub.choices.items():
+        sp.formatter_class = _HelpFormatter
+        for act in sp._actions:
+            if act.dest in described and act.option_strings:
+                # the full list argparse accepts, shown by argparse itself
+                act.choices = act.choices or (METHODS if act.dest == "method"
+                                              else PRECONDITIONERS)
+                act.help = described[act.dest]
+            elif act.dest == "gamma" and name == "shear":
+                # the schedule starts from the unsheared network: --gamma is not used
+                act.help = argparse.SUPPRESS
+        # one vocabulary: --z is the connectivity everywhere (sever's --z0 stays an alias),
+        # -o/--out the primary output of every command that writes one
+        aliases = {"sever": {"z0": ["--z"]}, "plot": {"out": ["-o"]},
+                   "sweep": {"out": ["-o"]}, "relax": {"json": ["-o", "--out"]}}
+        for dest, opts in aliases.get(name, {}).items():
+            act = next(a for a in sp._actions if a.dest == dest)
+            if dest == "z0":
+                act.metavar = "Z"
+            for o in reversed(opts):
+                if o not in sp._option_string_actions:
+                    act.option_strings.insert(0, o)
+                    sp._option_string_actions[o] = act
+
+
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def join_negative_numbers(argv: list[str]) -> list[str]:
+    """``--kappa -1e-5`` -> ``--kappa=-1e-5``: argparse reads a negative number in
+    exponent notation as an unknown flag ("expected one argument")."""
+    out = []
+    for tok in argv:
+        if (out and _NUMBER.match(tok) and out[-1].startswith("--") and "=" not in out[-1]):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -185,7 +312,26 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Write the network as a LAMMPS data file + input script "
                                    "and/or as quasistatic HDF5.")
     _network_args(e)
-    e.add_argument("--lammps", metavar="PREFIX", help="write PREFIX.data and PREFIX.in")
+    e.add_argument("--lammps", metavar="PREFIX",
+                   help="write PREFIX.data, PREFIX.in (and PREFIX.table); run in their "
+                        "directory with: lmp -in PREFIX.in")
+    e.add_argument("--angle", choices=("exact", "harmonic"), default="exact",
+                   help="bending in LAMMPS: 'exact' (harmonic energy + a tabulated force "
+                        "correction near straight fibers) or stock 'harmonic' (forces off "
+                        "by up to 2.5e-4 kappa/lbar [mu] per triplet with |phi| < 1e-3 rad) "
+                        "(default exact)")
+    e.add_argument("--minimize", choices=("fire", "cg", "none"), default="fire",
+                   help="what the LAMMPS script does after printing the exported state "
+                        "(default fire)")
+    e.add_argument("--relax", action="store_true",
+                   help="relax the network with quasistatic first (export its minimum)")
+    e.add_argument("--ftol", type=float, default=1e-10,
+                   help="force tolerance [mu], max component, of --relax and of LAMMPS's "
+                        "minimize (default 1e-10)")
+    e.add_argument("--check", action="store_true",
+                   help="run the exported input in LAMMPS (pip install quasistatic[lammps]) "
+                        "and compare energies, stress and forces with quasistatic's; exit 1 "
+                        "if they differ by more than 1e-10")
     e.add_argument("--h5", metavar="NET.h5", help="write the network as HDF5")
     e.set_defaults(func=cmd_export)
 
@@ -253,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("-o", "--out", default="shear.h5", help="HDF5 output (default shear.h5)")
     sh.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
     sh.add_argument("--no-plot", action="store_true", help="do not write figures")
+    sh.add_argument("--quiet", action="store_true", help="no progress bar")
     sh.set_defaults(func=cmd_shear)
 
     pl = sub.add_parser("plot", help="the paper's panels of severing runs as PNG",
@@ -267,16 +414,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_sweep_parser(sub)
 
-    i = sub.add_parser("info", help="list the attributes and datasets of an HDF5 file")
-    i.add_argument("file")
+    i = sub.add_parser("info", help="summarize a quasistatic HDF5 file",
+                       description="Summarize a quasistatic HDF5 file: for a severing run its "
+                                   "status, stop reason, parameters, events, relaxed rows, z "
+                                   "range and collapse, checkpoint and snapshots; for a "
+                                   "network, shear run or sweep summary what it holds; then "
+                                   "every dataset and root attribute.")
+    i.add_argument("file", metavar="FILE.h5")
+    i.add_argument("--json", action="store_true",
+                   help="print the summary as JSON (NaN as null) instead of text")
     i.set_defaults(func=cmd_info)
 
+    _finish_parser(sub)
     return p
 
 
 def main(argv=None) -> int:
     p = build_parser()
-    args = p.parse_args(argv)
+    args = p.parse_args(join_negative_numbers(sys.argv[1:] if argv is None else list(argv)))
     if not getattr(args, "func", None):
         p.print_help()
         return 2

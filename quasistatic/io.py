@@ -22,6 +22,7 @@ lets :func:`load_network` rebuild the exact :class:`~quasistatic.network.Network
 """
 from __future__ import annotations
 
+import json
 import os
 
 import h5py
@@ -32,6 +33,22 @@ from .lattice import triangular_lattice
 from .network import Network
 
 NETWORK_FORMAT = "quasistatic.network"
+
+#: units and description of every dataset of a network group (stored as their attributes)
+NETWORK_DATASETS = {
+    "reference_positions": ("l0", "unsheared lattice positions X, shape (N, 2)"),
+    "positions": ("l0", "current node positions x (unwrapped), shape (N, 2)"),
+    "lattice_active": ("1", "which lattice bonds exist, shape (3N,)"),
+    "bonds": ("1", "node indices (i, j) of the existing bonds, shape (M, 2)"),
+    "images": ("1", "image offsets (nx, ny) of each bond: d = x_j - x_i + h @ (nx, ny)"),
+    "rest_lengths": ("l0", "rest length l0 of each bond, shape (M,)"),
+    "tensions": ("mu", "bond tension mu (l - l0)/l0 at the stored positions, shape (M,)"),
+    "triplets": ("1", "nodes (i, j, k) of the bending triplets, shape (T, 3)"),
+    "triplet_images": ("1", "image offsets of bond i->j and of bond j->k, shape (T, 2, 2)"),
+    "triplet_lbar": ("l0", "(l0_ij + l0_jk)/2 of each triplet, shape (T,)"),
+    "triplet_phi0": ("rad", "rest turning angle of each triplet (0 = straight), shape (T,)"),
+    "box": ("l0", "box matrix h = [[Lx, gamma*Ly], [0, Ly]], shape (2, 2)"),
+}
 
 
 def write_network(group: h5py.Group, net: Network) -> None:
@@ -55,7 +72,8 @@ def write_network(group: h5py.Group, net: Network) -> None:
     for k, v in data.items():
         if k in group:
             del group[k]
-        group.create_dataset(k, data=np.asarray(v))
+        ds = group.create_dataset(k, data=np.asarray(v))
+        ds.attrs["units"], ds.attrs["description"] = NETWORK_DATASETS[k]
     group.attrs.update(dict(format=NETWORK_FORMAT, format_version=1,
                             package_version=__version__, W=net.lattice.W,
                             Lx=m.box.Lx, Ly=m.box.Ly, gamma=net.gamma, mu=net.mu,
@@ -92,81 +110,9 @@ def load_network(path, group: str = "/") -> Network:
 
 
 # ---------------------------------------------------------------------------------------
-# LAMMPS export
+# LAMMPS export: in quasistatic.lammps (re-exported here, where it used to live)
 # ---------------------------------------------------------------------------------------
-def export_lammps(net: Network, prefix) -> tuple[str, str]:
-    """Write ``prefix.data`` and ``prefix.in`` for LAMMPS (units lj, 2D, triclinic box).
-
-    Springs become ``bond_style harmonic`` with ``K = mu/(2 l0)`` (LAMMPS has no 1/2) and
-    bending triplets ``angle_style harmonic`` with ``K = kappa/(2 lbar)``, ``theta0 = 180``.
-    Where this differs from quasistatic (docs/theory.md, "LAMMPS"): LAMMPS measures the
-    angle with ``acos`` (its derivative is singular at 180 degrees; LAMMPS floors
-    ``sin(theta)`` at 0.001, so forces of nearly straight triplets are slightly off), it
-    finds bond vectors by the minimum-image convention (right only while every bond is
-    shorter than half the box), and it reports the pressure ``p_ab = -sigma_ab``.
-    Returns the two file names.
-    """
-    m = net.model()
-    box = m.box
-    x = net.x
-    used = m.used
-    ids = np.full(net.lattice.n_nodes, -1)
-    ids[used] = np.arange(1, used.sum() + 1)
-    # wrap positions into the triclinic cell with integer image flags
-    h = box.h
-    frac = x @ np.linalg.inv(h).T
-    img = np.floor(frac).astype(int)
-    xw = (frac - img) @ h.T
-    xy = box.gamma * box.Ly
-    r = lambda v: repr(float(v))  # noqa: E731  (full precision, plain float text)
-    # one bond/angle type per distinct coefficient
-    bK, btype = np.unique(np.stack([m.mu / (2 * m.l0), m.l0], 1), axis=0, return_inverse=True)
-    aK, atype = np.unique(m.kappa / (2 * m.lbar), return_inverse=True)
-    lines = ["LAMMPS data file written by quasistatic " + __version__, "",
-             f"{used.sum()} atoms", f"{len(m.bonds)} bonds", f"{len(m.triplets)} angles", "",
-             "1 atom types", f"{max(len(bK), 1)} bond types", f"{max(len(aK), 1)} angle types",
-             "", f"0.0 {r(box.Lx)} xlo xhi", f"0.0 {r(box.Ly)} ylo yhi", "-0.5 0.5 zlo zhi",
-             f"{r(xy)} 0.0 0.0 xy xz yz", "", "Masses", "", "1 1.0", "", "Atoms # angle", ""]
-    for n in np.flatnonzero(used):
-        lines.append(f"{ids[n]} 1 1 {r(xw[n, 0])} {r(xw[n, 1])} 0.0 {img[n, 0]} {img[n, 1]} 0")
-    lines += ["", "Bond Coeffs # harmonic", ""]
-    lines += [f"{t + 1} {r(K)} {r(l0)}" for t, (K, l0) in enumerate(bK)]
-    lines += ["", "Bonds", ""]
-    lines += [f"{k + 1} {btype[k] + 1} {ids[i]} {ids[j]}" for k, (i, j) in enumerate(m.bonds)]
-    if len(m.triplets):
-        lines += ["", "Angle Coeffs # harmonic", ""]
-        lines += [f"{t + 1} {r(K)} 180.0" for t, K in enumerate(aK)]
-        lines += ["", "Angles", ""]
-        lines += [f"{k + 1} {atype[k] + 1} {ids[i]} {ids[j]} {ids[kk]}"
-                  for k, (i, j, kk) in enumerate(m.triplets)]
-    data = f"{prefix}.data"
-    with open(data, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    script = f"""# LAMMPS input written by quasistatic {__version__}
-# energy: mu/2 (l-l0)^2/l0 + kappa/2 (theta-pi)^2/lbar ; see docs/theory.md for differences
-units lj
-dimension 2
-boundary p p p
-atom_style angle
-box tilt large
-read_data {os.path.basename(data)}
-bond_style harmonic
-angle_style {"harmonic" if len(m.triplets) else "none"}
-pair_style zero 1.0
-pair_coeff * *
-neighbor 0.3 bin
-fix 2d all enforce2d
-thermo_style custom step pe pxx pyy pxy fmax
-thermo_modify norm no
-min_style fire
-minimize 0.0 1.0e-10 100000 1000000
-# quasistatic's stress: sigma_ab = -p_ab (2D: LAMMPS divides by the area)
-print "sigma_xy = $(-pxy)"
-"""
-    inp = f"{prefix}.in"
-    with open(inp, "w") as f:
-        f.write(script)
-    return data, inp
+from .lammps import LammpsFiles, export_lammps  # noqa: E402,F401
 
 
 # ---------------------------------------------------------------------------------------
@@ -397,7 +343,15 @@ def write_shear(path, result, options: dict) -> None:
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs.update(attrs)
-            f.create_dataset("records", data=result.records, maxshape=(None,), chunks=True)
+            ds = f.create_dataset("records", data=result.records, maxshape=(None,),
+                                  chunks=True)
+            from .shear import SHEAR_COLUMNS
+
+            # per column (JSON, as compound columns cannot carry attributes themselves)
+            ds.attrs["description"] = "one row per strain step of the incremental shear"
+            ds.attrs["units"] = json.dumps({k: v[0] for k, v in SHEAR_COLUMNS.items()})
+            ds.attrs["column_descriptions"] = json.dumps({k: v[1]
+                                                          for k, v in SHEAR_COLUMNS.items()})
             write_network(f.create_group("network"), net)
         os.replace(tmp, path)
     finally:
