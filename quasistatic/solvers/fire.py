@@ -3,18 +3,62 @@
 Unit masses; time in units of sqrt(m l0 / mu).  The stiffest normal mode of these networks
 has omega^2 <= max row sum of |H| ~ 12 mu/l0, so semi-implicit Euler is stable for dt below
 ~0.5; ``dtmax`` defaults to 0.5 and every step is capped at ``maxstep`` (l0) per node.
+
+Cost per iteration: one gradient plus about a dozen passes over (2N,) vectors, all into
+preallocated buffers (no temporaries).  The solver sees only the problem: it calls
+``model.gradient(x)``, or ``model.gradient_into(x, out) -> out`` when the model has it (a
+fast path writing into a buffer FIRE owns).  validation/bench_fire.py compares the time per
+iteration with a compiled FIRE on the same network.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from .result import MESSAGES, RelaxResult, Status
 
+FNORMS = ("component", "node")
+#: a node's step length is at most sqrt(2) times its largest component (plus rounding)
+_SQRT2_UP = math.sqrt(2.0) * (1.0 + 1e-12)
+
 
 def _fmax(g, free):
     return float(np.max(np.abs(g[free]))) if np.any(free) else 0.0
+
+
+def _fmax_component(g):
+    """max |g_a| in two reductions and no temporary; NaN if ``g`` holds a NaN."""
+    if len(g) == 0:
+        return 0.0
+    hi, lo = float(g.max()), float(g.min())
+    return hi if hi >= -lo else -lo  # NaN: both are NaN, the comparison is False
+
+
+def _fmax_node(g, sq, node):
+    """max over nodes of sqrt(g_x^2 + g_y^2), using buffers ``sq`` (2N,) and ``node`` (N,)."""
+    if len(g) == 0:
+        return 0.0
+    np.multiply(g, g, out=sq)
+    np.add(sq[0::2], sq[1::2], out=node)
+    return math.sqrt(float(node.max()))  # sqrt(NaN) = NaN, sqrt(inf) = inf
+
+
+def force_norm(g, free=None, fnorm="component"):
+    """The force measure FIRE stops on: max |component| or max per-node Euclidean norm.
+
+    ``g`` is a flat (2N,) gradient; ``free`` (2N,) bool masks DOFs that count (frozen DOFs
+    are ignored).
+    """
+    g = np.asarray(g, float)
+    if free is not None:
+        g = np.where(free, g, 0.0)
+    if fnorm == "component":
+        return _fmax_component(g)
+    if fnorm == "node":
+        return _fmax_node(g, np.empty_like(g), np.empty(len(g) // 2))
+    raise ValueError(f"fnorm must be one of {FNORMS}, got {fnorm!r}")
 
 
 def _cap(dx, maxstep):
@@ -40,7 +84,7 @@ def _cap(dx, maxstep):
 def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtmax=0.5,
          dtmin=2e-3, maxstep=0.2, n_delay=20, f_inc=1.1, f_dec=0.5, alpha0=0.25,
          f_alpha=0.99, n_uphill_max=2000, initial_delay=True, stop_fmax=None,
-         callback=None, check_minimum=True, curvature_tol=1e-10):
+         fnorm="component", callback=None, check_minimum=True, curvature_tol=1e-10):
     """Minimise ``model`` from ``x0`` (flat (2N,)) with FIRE or FIRE 2.0.
 
     ``variant="fire2"`` (default): semi-implicit Euler, velocity mixing after the velocity
@@ -50,40 +94,81 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
     ``variant="fire"``: the original scheme (mixing before the Euler step, ``v = 0`` and
     ``dt *= f_dec`` on ``P <= 0``).
 
-    Stops when max |force| < ``ftol`` (or < ``stop_fmax``, used by the Newton fallback) or
-    after ``maxiter`` steps.  Returns a :class:`RelaxResult` (``fire_iters`` steps).  If a
-    step produces a non-finite gradient the run stops with status NONFINITE (the message
-    names the step) and returns the last positions with a finite gradient.
+    Stop criterion: the force measure ``fmax`` < ``ftol`` (or < ``stop_fmax``, used by the
+    Newton fallback), checked before every step, or ``maxiter`` steps.  ``fnorm`` chooses
+    the measure, over free DOFs only:
+
+    * ``"component"`` (default): ``max_a |F_a|``, the largest Cartesian force component
+      (what :func:`quasistatic.solvers.relax` means by ``ftol`` everywhere);
+    * ``"node"``: ``max_i sqrt(F_ix^2 + F_iy^2)``, the largest per-node force norm (LAMMPS'
+      ``fmax`` / ASE's ``fmax`` criterion).  It is between 1 and sqrt(2) times the component
+      measure, so it is the stricter one at the same ``ftol``.
+
+    The result's ``fmax`` is the chosen measure at the final positions and ``fnorm`` names
+    it.  Returns a :class:`RelaxResult` (``fire_iters`` steps).  If a step produces a
+    non-finite gradient the run stops with status NONFINITE (the message names the step)
+    and returns the last positions with a finite gradient.
+
+    The model is used only through ``gradient(x)`` (or ``gradient_into(x, out)`` if it has
+    one), ``energy(x)`` once at the end and ``free``.  A callback receives a copy of ``x``.
     """
     if variant not in ("fire", "fire2"):
         raise ValueError(f"variant must be 'fire' or 'fire2', got {variant!r}")
+    if fnorm not in FNORMS:
+        raise ValueError(f"fnorm must be one of {FNORMS}, got {fnorm!r}")
     t0 = time.perf_counter()
     free = np.asarray(model.free, bool)
+    frozen = np.flatnonzero(~free)
+    has_frozen = len(frozen) > 0
+    grad_into = getattr(model, "gradient_into", None)
     x = np.array(x0, dtype=float, copy=True)
-    v = np.zeros_like(x)
-    g = model.gradient(x)
-    g[~free] = 0.0
+    n = len(x)
+    # buffers: x/g double-buffered (the last finite state is kept without copying)
+    xb = np.empty(n)
+    v = np.zeros(n)
+    tmp = np.empty(n)
+    dx = np.empty(n)
+    node = np.empty(n // 2)
+    if grad_into is not None:
+        g = grad_into(x, np.empty(n))
+        gb = np.empty(n)
+    else:
+        g = model.gradient(x)
+        gb = None
+    if has_frozen:
+        g[frozen] = 0.0
+    if fnorm == "component":
+        def measure(gg):
+            return _fmax_component(gg)
+    else:
+        def measure(gg):
+            return _fmax_node(gg, tmp, node)
     nfev = 1
     alpha, n_pos, n_neg = alpha0, 0, 0
     target = ftol if stop_fmax is None else max(ftol, stop_fmax)
     status = Status.MAXITER
     where = ""
     it = 0
-    x_ok, g_ok = x.copy(), g.copy()
+    fire2 = variant == "fire2"
+    isfinite, sqrt = math.isfinite, math.sqrt
+    multiply, subtract, add = np.multiply, np.subtract, np.add
+    # (x, g): current state, finite at the top of each iteration; (xb, gb): the previous
     for it in range(1, maxiter + 1):
-        fm = _fmax(g, free)
-        if not np.isfinite(fm):
+        fm = measure(g)
+        if not isfinite(fm):
             status, where = Status.NONFINITE, f"gradient at FIRE step {it}"
-            x, g = x_ok, g_ok
+            if it > 1:
+                x, g = xb, gb
             break
-        x_ok[:], g_ok[:] = x, g
         if fm < target:
             status = Status.SUCCESS
             it -= 1
             break
-        F = -g
-        P = float(F @ v)
-        if variant == "fire2":
+        # F = -g throughout: every product with F is written as a product with g and a
+        # sign flip, which is exact, so the trajectory is that of the textbook formulas
+        P = -float(g.dot(v))
+        back = False
+        if fire2:
             if P > 0.0:
                 n_pos += 1
                 n_neg = 0
@@ -100,40 +185,62 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
                     if dt * f_dec >= dtmin:
                         dt *= f_dec
                     alpha = alpha0
-                x -= 0.5 * dt * v
-                v[:] = 0.0
-            v += dt * F
-            vn, fn = np.linalg.norm(v), np.linalg.norm(F)
+                # x - dt/2 v, into the spare buffer (x stays the last finite state)
+                multiply(v, 0.5 * dt, out=tmp)
+                subtract(x, tmp, out=xb)
+                back = True
+                v.fill(0.0)
+            multiply(g, dt, out=tmp)
+            subtract(v, tmp, out=v)                     # v += dt F
+            vn, fn = sqrt(float(v.dot(v))), sqrt(float(g.dot(g)))
             if fn > 0.0:
-                v = (1.0 - alpha) * v + alpha * (vn / fn) * F
+                multiply(v, 1.0 - alpha, out=v)         # v = (1 - a) v + a |v|/|F| F
+                multiply(g, alpha * (vn / fn), out=tmp)
+                subtract(v, tmp, out=v)
         else:
             if P > 0.0:
-                vn, fn = np.linalg.norm(v), np.linalg.norm(F)
-                v = (1.0 - alpha) * v + alpha * (vn / fn) * F
+                vn, fn = sqrt(float(v.dot(v))), sqrt(float(g.dot(g)))
+                multiply(v, 1.0 - alpha, out=v)
+                multiply(g, alpha * (vn / fn), out=tmp)
+                subtract(v, tmp, out=v)
                 if n_pos > n_delay:
                     dt = min(dt * f_inc, dtmax)
                     alpha *= f_alpha
                 n_pos += 1
             else:
-                v[:] = 0.0
+                v.fill(0.0)
                 dt *= f_dec
                 alpha = alpha0
                 n_pos = 0
-            v += dt * F
-        x += _cap(dt * v, maxstep)
-        g = model.gradient(x)
-        g[~free] = 0.0
+            multiply(g, dt, out=tmp)
+            subtract(v, tmp, out=v)                     # v += dt F
+        multiply(v, dt, out=dx)
+        # the cap: no node moves more than maxstep.  A step whose largest component is
+        # below maxstep/sqrt(2) needs no node norms (the usual case); else the exact rule
+        step = dx
+        if n and not _fmax_component(dx) * _SQRT2_UP < maxstep:
+            step = _cap(dx, maxstep)
+        add(xb if back else x, step, out=xb)
+        if grad_into is not None:
+            gb = grad_into(xb, gb)
+        else:
+            gb = model.gradient(xb)
+        if has_frozen:
+            gb[frozen] = 0.0
+        x, xb = xb, x
+        g, gb = gb, g
         nfev += 1
         if callback is not None:
             try:
-                callback(RelaxResult(x=x, fmax=_fmax(g, free), nit=it, fire_iters=it))
+                callback(RelaxResult(x=x.copy(), fmax=measure(g), nit=it, fire_iters=it))
             except StopIteration:
                 status = Status.CALLBACK
                 break
     E = model.energy(x)
-    fm = _fmax(g, free)
+    fm = measure(g)
     res = RelaxResult(x=x, energy=E, fmax=fm, status=int(status), nit=0, fire_iters=it,
                       cg_iters=0, n_setups=0, nfev=nfev + 1, method_used=variant,
+                      fnorm=fnorm,
                       time={"assembly": 0.0, "setup": 0.0, "solve": 0.0,
                             "total": time.perf_counter() - t0})
     msg = MESSAGES[status] + (f" ({where})" if where else "")
