@@ -22,6 +22,9 @@ from .result import MESSAGES, RelaxResult, Status
 FNORMS = ("component", "node")
 #: a node's step length is at most sqrt(2) times its largest component (plus rounding)
 _SQRT2_UP = math.sqrt(2.0) * (1.0 + 1e-12)
+#: slack on norm bounds: far above the rounding of a dot product of 2N terms
+_UP = 1.0 + 1e-12
+_maxr, _minr = np.maximum.reduce, np.minimum.reduce
 
 
 def _fmax(g, free):
@@ -32,7 +35,7 @@ def _fmax_component(g):
     """max |g_a| in two reductions and no temporary; NaN if ``g`` holds a NaN."""
     if len(g) == 0:
         return 0.0
-    hi, lo = float(g.max()), float(g.min())
+    hi, lo = float(_maxr(g)), float(_minr(g))
     return hi if hi >= -lo else -lo  # NaN: both are NaN, the comparison is False
 
 
@@ -42,7 +45,7 @@ def _fmax_node(g, sq, node):
         return 0.0
     np.multiply(g, g, out=sq)
     np.add(sq[0::2], sq[1::2], out=node)
-    return math.sqrt(float(node.max()))  # sqrt(NaN) = NaN, sqrt(inf) = inf
+    return math.sqrt(float(_maxr(node)))  # sqrt(NaN) = NaN, sqrt(inf) = inf
 
 
 def force_norm(g, free=None, fnorm="component"):
@@ -197,6 +200,8 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
                 multiply(v, 1.0 - alpha, out=v)         # v = (1 - a) v + a |v|/|F| F
                 multiply(g, alpha * (vn / fn), out=tmp)
                 subtract(v, tmp, out=v)
+            # |v| after mixing <= vn: a convex combination of two vectors of norm vn
+            vbound = vn
         else:
             if P > 0.0:
                 vn, fn = sqrt(float(v.dot(v))), sqrt(float(g.dot(g)))
@@ -214,11 +219,15 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
                 n_pos = 0
             multiply(g, dt, out=tmp)
             subtract(v, tmp, out=v)                     # v += dt F
+            vbound = sqrt(float(v.dot(v)))
         multiply(v, dt, out=dx)
-        # the cap: no node moves more than maxstep.  A step whose largest component is
-        # below maxstep/sqrt(2) needs no node norms (the usual case); else the exact rule
+        # the cap: no node moves more than maxstep.  No node moves more than the whole step
+        # |dt v| (the usual case near a minimum: no further pass), nor more than sqrt(2)
+        # times its largest component; only if both bounds fail, the exact rule (_cap).
+        # The bounds decide only whether to scale, so the step is the exact rule's.
         step = dx
-        if n and not _fmax_component(dx) * _SQRT2_UP < maxstep:
+        if (n and not dt * vbound * _UP < maxstep
+                and not _fmax_component(dx) * _SQRT2_UP < maxstep):
             step = _cap(dx, maxstep)
         add(xb if back else x, step, out=xb)
         if grad_into is not None:

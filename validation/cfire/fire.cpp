@@ -46,45 +46,54 @@ inline double wrap(double a) {
     return r - PI;
 }
 
-// gradient dE/dx into g (n_dof), returns the energy
-double energy_gradient(const Net& n, const double* x, double* g, bool want_g) {
-    if (want_g) std::memset(g, 0, sizeof(double) * n.n_dof);
-    double E = 0.0;
+// Energy, and the gradient dE/dx into g (n_dof) if want_g; gb is scratch (n_dof) for the
+// bending part.  The arithmetic follows quasistatic/energy.py operation by operation
+// (l = sqrt(dx dx + dy dy), g = (k ext) (d / l), J = (-ey, ex) / |e|^2, stretching and
+// bending accumulated node by node in term order, then added), so that built with
+// -ffp-contract=off the gradient is the numpy one to the last bit.
+double energy_gradient(const Net& n, const double* x, double* g, double* gb, bool want_g) {
+    if (want_g) {
+        std::memset(g, 0, sizeof(double) * n.n_dof);
+        std::memset(gb, 0, sizeof(double) * n.n_dof);
+    }
+    double Es = 0.0, Eb = 0.0;
     for (int64_t b = 0; b < n.M; ++b) {
         const int64_t i = n.bonds[2 * b], j = n.bonds[2 * b + 1];
-        const double dx = x[2 * j] - x[2 * i] + n.shift[2 * b];
-        const double dy = x[2 * j + 1] - x[2 * i + 1] + n.shift[2 * b + 1];
+        const double dx = (x[2 * j] - x[2 * i]) + n.shift[2 * b];
+        const double dy = (x[2 * j + 1] - x[2 * i + 1]) + n.shift[2 * b + 1];
         const double l = std::sqrt(dx * dx + dy * dy);
         const double k = n.mu / n.l0[b];
         const double ext = l - n.l0[b];
-        E += 0.5 * k * ext * ext;
+        Es += 0.5 * k * ext * ext;
         if (want_g) {
-            const double c = k * ext / l;
-            const double gx = c * dx, gy = c * dy;
-            g[2 * i] -= gx; g[2 * i + 1] -= gy;
+            const double c = k * ext;
+            const double gx = c * (dx / l), gy = c * (dy / l);
+            g[2 * i] += -gx; g[2 * i + 1] += -gy;
             g[2 * j] += gx; g[2 * j + 1] += gy;
         }
     }
     for (int64_t t = 0; t < n.T; ++t) {
         const int64_t i = n.trip[3 * t], j = n.trip[3 * t + 1], k = n.trip[3 * t + 2];
         const double* s = n.tshift + 4 * t;
-        const double ax = x[2 * j] - x[2 * i] + s[0], ay = x[2 * j + 1] - x[2 * i + 1] + s[1];
-        const double bx = x[2 * k] - x[2 * j] + s[2], by = x[2 * k + 1] - x[2 * j + 1] + s[3];
+        const double ax = (x[2 * j] - x[2 * i]) + s[0], ay = (x[2 * j + 1] - x[2 * i + 1]) + s[1];
+        const double bx = (x[2 * k] - x[2 * j]) + s[2], by = (x[2 * k + 1] - x[2 * j + 1]) + s[3];
         const double cr = ax * by - ay * bx, dt = ax * bx + ay * by;
         const double dphi = wrap(std::atan2(cr, dt) - n.phi0[t]);
-        E += 0.5 * n.kb[t] * dphi * dphi;
+        Eb += 0.5 * n.kb[t] * dphi * dphi;
         if (want_g) {
             const double w = n.kb[t] * dphi;
-            const double ra = w / (ax * ax + ay * ay), rb = w / (bx * bx + by * by);
+            const double ra = ax * ax + ay * ay, rb = bx * bx + by * by;
             // dE/de1 = -w (-ay, ax)/|e1|^2 ; dE/de2 = w (-by, bx)/|e2|^2
-            const double g1x = ra * ay, g1y = -ra * ax;
-            const double g2x = -rb * by, g2y = rb * bx;
-            g[2 * i] -= g1x; g[2 * i + 1] -= g1y;
-            g[2 * j] += g1x - g2x; g[2 * j + 1] += g1y - g2y;
-            g[2 * k] += g2x; g[2 * k + 1] += g2y;
+            const double g1x = w * (-(-ay / ra)), g1y = w * (-(ax / ra));
+            const double g2x = w * (-by / rb), g2y = w * (bx / rb);
+            gb[2 * i] += -g1x; gb[2 * i + 1] += -g1y;
+            gb[2 * j] += g1x + -g2x; gb[2 * j + 1] += g1y + -g2y;
+            gb[2 * k] += g2x; gb[2 * k + 1] += g2y;
         }
     }
-    return E;
+    if (want_g && n.T > 0)
+        for (int64_t a = 0; a < n.n_dof; ++a) g[a] += gb[a];
+    return Es + Eb;
 }
 
 inline void zero_frozen(const uint8_t* freem, double* g, int64_t n) {
@@ -121,13 +130,34 @@ inline double dot(const double* a, const double* b, int64_t n) {
 
 extern "C" {
 
-// Energy and gradient at x (g may be null).
+// Energy and gradient at x (g may be null; scratch: n_dof doubles, used with g).
 double cf_energy_gradient(int64_t n_dof, int64_t M, const int64_t* bonds, const double* shift,
                           const double* l0, double mu, int64_t T, const int64_t* trip,
                           const double* tshift, const double* phi0, const double* kb,
-                          const double* x, double* g) {
+                          const double* x, double* g, double* scratch) {
     Net n{n_dof, M, bonds, shift, l0, mu, T, trip, tshift, phi0, kb};
-    return energy_gradient(n, x, g, g != nullptr);
+    return energy_gradient(n, x, g, scratch, g != nullptr);
+}
+
+// A context holding the network's arrays (not copied: the caller keeps them alive) and a
+// scratch buffer, so that repeated gradient calls pass three pointers only.
+struct Ctx {
+    Net n;
+    std::vector<double> scratch;
+};
+
+void* cf_context(int64_t n_dof, int64_t M, const int64_t* bonds, const double* shift,
+                 const double* l0, double mu, int64_t T, const int64_t* trip,
+                 const double* tshift, const double* phi0, const double* kb) {
+    return new Ctx{Net{n_dof, M, bonds, shift, l0, mu, T, trip, tshift, phi0, kb},
+                   std::vector<double>(n_dof)};
+}
+
+void cf_context_free(void* ctx) { delete static_cast<Ctx*>(ctx); }
+
+double cf_gradient(void* ctx, const double* x, double* g) {
+    Ctx* c = static_cast<Ctx*>(ctx);
+    return energy_gradient(c->n, x, g, c->scratch.data(), true);
 }
 
 // FIRE (variant 0) or FIRE 2.0 (variant 1) from x (overwritten with the result).
@@ -149,8 +179,8 @@ int64_t cf_fire(int64_t n_dof, const uint8_t* freem, int64_t M, const int64_t* b
     const bool initial_delay = ipar[3] != 0, fire2 = ipar[4] != 0;
     const int fnorm = static_cast<int>(ipar[5]);
 
-    std::vector<double> v(n_dof, 0.0), g(n_dof), dx(n_dof), x_ok(x, x + n_dof);
-    energy_gradient(n, x, g.data(), true);
+    std::vector<double> v(n_dof, 0.0), g(n_dof), gb(n_dof), dx(n_dof), x_ok(x, x + n_dof);
+    energy_gradient(n, x, g.data(), gb.data(), true);
     zero_frozen(freem, g.data(), n_dof);
     double alpha = alpha0;
     int64_t n_pos = 0, n_neg = 0, it = 0;
@@ -161,7 +191,7 @@ int64_t cf_fire(int64_t n_dof, const uint8_t* freem, int64_t M, const int64_t* b
         if (!std::isfinite(fm)) {
             *status = 3;
             std::memcpy(x, x_ok.data(), sizeof(double) * n_dof);
-            energy_gradient(n, x, g.data(), true);
+            energy_gradient(n, x, g.data(), gb.data(), true);
             zero_frozen(freem, g.data(), n_dof);
             break;
         }
@@ -216,11 +246,11 @@ int64_t cf_fire(int64_t n_dof, const uint8_t* freem, int64_t M, const int64_t* b
         const double m = std::sqrt(m2);
         const double sc = (m > maxstep) ? maxstep / m : 1.0;
         for (int64_t a = 0; a < n_dof; ++a) x[a] += (sc == 1.0) ? dx[a] : dx[a] * sc;
-        energy_gradient(n, x, g.data(), true);
+        energy_gradient(n, x, g.data(), gb.data(), true);
         zero_frozen(freem, g.data(), n_dof);
     }
     if (it > maxiter) it = maxiter;
-    out[0] = energy_gradient(n, x, nullptr, false);
+    out[0] = energy_gradient(n, x, nullptr, nullptr, false);
     out[1] = fmax_of(g.data(), n_dof, fnorm);
     out[2] = dt;
     out[3] = alpha;

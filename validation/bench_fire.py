@@ -1,0 +1,332 @@
+"""The package's FIRE / FIRE 2.0 against a compiled FIRE on the same network (issue 10, item 4).
+
+Scene: ``make_network(W, z, kappa, gamma, seed)`` relaxed to max |f| < 1e-10, one
+load-bearing bond (|tension| >= 10% of the largest) cut with ``Network.remove_bonds``, the
+model rebuilt; every run starts from the relaxed positions of the uncut network.
+
+Three FIRE implementations, same parameters (the package's defaults) and stop rule:
+
+* ``py``   : ``quasistatic.solvers.fire`` on the package's model (what a user runs);
+* ``py+cg``: the same Python FIRE on a problem whose gradient is the compiled one (the
+  C++ gradient called through ctypes).  Its ratio to ``c++`` is the cost of the Python
+  FIRE loop itself, i.e. what the package reaches once the model's gradient is compiled;
+* ``c++``  : validation/cfire/fire.cpp, compiled here with ``g++ -O3 -march=native``.
+
+Printed per W and variant: time per iteration of each (median of ``--repeats`` runs of
+``--iters`` steps, interleaved, from one process), the ratios to ``c++`` (taken in the same
+run), the gradient's own time per call, and agreement: positions after 1, 10 and 100 steps
+(the trajectories must coincide to rounding), energies and force measures after the fixed
+number of steps.  At ``--converge-W`` both run to max |f| < ftol as well (iterations,
+energy, fmax by both criteria).
+
+    OMP_NUM_THREADS=1 python validation/bench_fire.py            # W = 32 and 64
+    OMP_NUM_THREADS=1 python validation/bench_fire.py --W 64 --iters 5000 --fnorm node
+
+Needs g++; the C++ code is a benchmark reference, not a dependency of the package.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import pathlib
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import quasistatic as qs
+from quasistatic.solvers.fire import fire, force_norm
+
+HERE = pathlib.Path(__file__).resolve().parent
+SRC = HERE / "cfire" / "fire.cpp"
+VARIANTS = ("fire", "fire2")
+STATUS_C = {0: "converged", 1: "maxiter", 2: "stalled", 3: "nonfinite"}
+
+# the package's defaults, read off fire()'s signature so both sides use the same values
+_KW = fire.__kwdefaults__
+FIRE_PARAMS = {k: _KW[k] for k in ("dt", "dtmax", "dtmin", "maxstep", "f_inc", "f_dec",
+                                   "alpha0", "f_alpha", "n_delay", "n_uphill_max",
+                                   "initial_delay")}
+
+
+# --------------------------------------------------------------------------- C++ side
+def build_library(flags=("-O3", "-march=native")):
+    """Compile fire.cpp (with ``flags``) into a temporary directory and load it."""
+    cxx = shutil.which(os.environ.get("CXX", "g++"))
+    if cxx is None:
+        sys.exit("bench_fire: needs g++ (or $CXX)")
+    tmp = tempfile.mkdtemp(prefix="cfire_")
+    so = os.path.join(tmp, "libcfire.so")
+    cmd = [cxx, *flags, "-shared", "-fPIC", str(SRC), "-o", so]
+    subprocess.run(cmd, check=True)
+    lib = ctypes.CDLL(so)
+    P, I64, D = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
+    lib.cf_energy_gradient.restype = D
+    lib.cf_energy_gradient.argtypes = [I64, I64, P, P, P, D, I64, P, P, P, P, P, P, P]
+    lib.cf_context.restype = P
+    lib.cf_context.argtypes = [I64, I64, P, P, P, D, I64, P, P, P, P]
+    lib.cf_context_free.restype = None
+    lib.cf_context_free.argtypes = [P]
+    lib.cf_gradient.restype = D
+    lib.cf_gradient.argtypes = [P, P, P]
+    lib.cf_fire.restype = I64
+    lib.cf_fire.argtypes = [I64, P, I64, P, P, P, D, I64, P, P, P, P, P, P, P, P, P]
+    return lib, " ".join(cmd[:-3] + ["-shared", "-fPIC"])
+
+
+class CNetwork:
+    """The model's arrays in C layout, the compiled energy/gradient and FIRE on them."""
+
+    def __init__(self, lib, model):
+        self.lib = lib
+        self.n_dof = model.n_dof
+        self.free = np.ascontiguousarray(model.free, dtype=np.uint8)
+        self.bonds = np.ascontiguousarray(model.bonds, dtype=np.int64)
+        self.shift = np.ascontiguousarray(model.shift, dtype=float)
+        self.l0 = np.ascontiguousarray(model.l0, dtype=float)
+        self.mu = float(model.mu)
+        self.trip = np.ascontiguousarray(model.triplets, dtype=np.int64)
+        self.tshift = np.ascontiguousarray(model.trip_shift, dtype=float).reshape(-1, 4)
+        self.phi0 = np.ascontiguousarray(model.phi0, dtype=float)
+        self.kb = np.ascontiguousarray(np.broadcast_to(model.kb, len(self.trip)), dtype=float)
+        self._args = (self.n_dof, len(self.bonds), self.bonds.ctypes.data,
+                      self.shift.ctypes.data, self.l0.ctypes.data, self.mu, len(self.trip),
+                      self.trip.ctypes.data, self.tshift.ctypes.data, self.phi0.ctypes.data,
+                      self.kb.ctypes.data)
+        self._scratch = np.empty(self.n_dof)
+        self.ctx = lib.cf_context(*self._args)
+
+    def __del__(self):
+        if getattr(self, "ctx", None):
+            self.lib.cf_context_free(self.ctx)
+            self.ctx = None
+
+    def energy_gradient(self, x, out=None):
+        x = np.ascontiguousarray(x, dtype=float)
+        e = self.lib.cf_energy_gradient(*self._args, x.ctypes.data,
+                                        None if out is None else out.ctypes.data,
+                                        self._scratch.ctypes.data)
+        return e, out
+
+    def fire(self, x0, *, variant="fire2", ftol=1e-10, maxiter=200_000, fnorm="component",
+             **params):
+        p = dict(FIRE_PARAMS, **params)
+        x = np.array(x0, dtype=float, copy=True)
+        dpar = np.array([p["dt"], p["dtmax"], p["dtmin"], p["maxstep"], p["f_inc"],
+                         p["f_dec"], p["alpha0"], p["f_alpha"], ftol])
+        ipar = np.array([maxiter, p["n_delay"], p["n_uphill_max"], int(p["initial_delay"]),
+                         int(variant == "fire2"), int(fnorm == "node")], dtype=np.int64)
+        out = np.zeros(4)
+        status = np.zeros(1, dtype=np.int64)
+        t0, c0 = time.perf_counter(), time.process_time()
+        it = self.lib.cf_fire(self.n_dof, self.free.ctypes.data, *self._args[1:],
+                              x.ctypes.data, dpar.ctypes.data, ipar.ctypes.data,
+                              out.ctypes.data, status.ctypes.data)
+        t, c = time.perf_counter() - t0, time.process_time() - c0
+        return dict(x=x, iters=int(it), status=STATUS_C[int(status[0])], energy=out[0],
+                    fmax=out[1], dt=out[2], time=t, cpu=c)
+
+
+class CompiledGradientProblem:
+    """A problem for the package's fire() whose gradient is the compiled one.
+
+    It offers ``gradient_into`` (fire()'s buffer fast path), ``gradient`` and ``energy``:
+    timing fire() on it measures the Python FIRE loop with a gradient at compiled speed.
+    The data pointers of the (few, reused) buffers fire() passes are cached, since
+    ``ndarray.ctypes`` costs microseconds per call.
+    """
+
+    def __init__(self, cnet, model):
+        self.c = cnet
+        self.free = model.free
+        self.n_dof = model.n_dof
+        self._f = cnet.lib.cf_gradient
+        self._ctx = cnet.ctx
+        self._ptr = {}
+
+    def _p(self, a):
+        hit = self._ptr.get(id(a))
+        if hit is None or hit[0] is not a:
+            if not (a.flags.c_contiguous and a.dtype == np.float64):
+                raise ValueError("gradient_into needs contiguous float64 arrays")
+            hit = self._ptr[id(a)] = (a, a.ctypes.data)
+        return hit[1]
+
+    def gradient_into(self, x, out):
+        self._f(self._ctx, self._p(x), self._p(out))
+        return out
+
+    def gradient(self, x):
+        return self.gradient_into(np.ascontiguousarray(x, dtype=float), np.empty(self.n_dof))
+
+    def energy(self, x):
+        return self.c.energy_gradient(x)[0]
+
+
+# --------------------------------------------------------------------------- scene
+def scene(W, z, kappa, gamma, seed):
+    net = qs.make_network(W, z, kappa=kappa, gamma=gamma, seed=seed)
+    m = net.model()
+    r = qs.relax(m, net.x.ravel(), ftol=1e-10)
+    if not r.success:
+        raise RuntimeError(f"initial relaxation failed: {r.message}")
+    tau = m.tensions(r.x)
+    cand = np.flatnonzero(np.abs(tau) >= 0.1 * np.abs(tau).max())
+    rng = np.random.default_rng(seed)
+    bond_idx = np.flatnonzero(net.active)[rng.choice(cand)]
+    net.x[:] = r.x.reshape(-1, 2)
+    net.remove_bonds([bond_idx])
+    model = net.model()
+    x0 = r.x.copy()
+    info = dict(N=model.n_nodes, bonds=len(model.bonds), triplets=len(model.triplets),
+                free=int(model.free.sum()), cut=int(bond_idx),
+                fmax0=force_norm(model.gradient(x0), model.free))
+    return model, x0, info
+
+
+def py_fire(problem, x0, variant, iters, ftol, fnorm):
+    c0 = time.process_time()
+    r = fire(problem, x0, variant=variant, maxiter=iters, ftol=ftol, fnorm=fnorm,
+             check_minimum=False)
+    return dict(x=r.x, iters=int(r.fire_iters), energy=float(r.energy), fmax=float(r.fmax),
+                time=float(r.time["total"]), cpu=time.process_time() - c0,
+                status=r.message.split(":")[0])
+
+
+def per_call(f, n):
+    f()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f()
+    return (time.perf_counter() - t0) / n
+
+
+def bench_W(lib, W, args):
+    model, x0, info = scene(W, args.z, args.kappa, args.gamma, args.seed)
+    cnet = CNetwork(lib, model)
+    cprob = CompiledGradientProblem(cnet, model)
+    print(f"\n=== W = {W}: N = {info['N']} nodes ({info['free']} free DOFs), "
+          f"{info['bonds']} bonds, {info['triplets']} triplets; cut bond {info['cut']}, "
+          f"max|f| at start {info['fmax0']:.2e}")
+
+    # the energy and gradient agree between the two codes
+    g_py = model.gradient(x0)
+    e_c, g_c = cnet.energy_gradient(x0, np.empty(model.n_dof))
+    e_py = model.energy(x0)
+    print(f"gradient agreement at x0: max|g_py - g_c| = {np.abs(g_py - g_c).max():.1e}, "
+          f"energy rel. diff {abs(e_py - e_c) / abs(e_py):.1e}")
+    ncall = max(50, 20000 // max(1, W))
+    buf = np.empty(model.n_dof)
+    t_gpy = per_call(lambda: model.gradient(x0), ncall)
+    t_gc = per_call(lambda: cprob.gradient_into(x0, buf), ncall)
+    has_into = getattr(model, "gradient_into", None) is not None
+    if has_into:
+        t_gpy_into = per_call(lambda: model.gradient_into(x0, buf), ncall)
+    print(f"gradient per call: package {t_gpy * 1e6:.0f} us"
+          + (f" (gradient_into {t_gpy_into * 1e6:.0f} us)" if has_into else
+             " (the model has no gradient_into)")
+          + f", C++ via ctypes {t_gc * 1e6:.0f} us")
+
+    rows = []
+    for variant in VARIANTS:
+        # trajectories: positions after k steps from the same start
+        traj = []
+        for k in (1, 10, 100):
+            a = py_fire(model, x0, variant, k, 0.0, args.fnorm)["x"]
+            b = cnet.fire(x0, variant=variant, ftol=0.0, maxiter=k, fnorm=args.fnorm)["x"]
+            traj.append(float(np.abs(a - b).max()))
+        # per-iteration time: interleaved repeats, medians
+        ts = {"py": [], "py+cg": [], "c++": []}
+        last = {}
+        for _ in range(args.repeats):
+            last["py"] = py_fire(model, x0, variant, args.iters, args.ftol, args.fnorm)
+            last["py+cg"] = py_fire(cprob, x0, variant, args.iters, args.ftol, args.fnorm)
+            last["c++"] = cnet.fire(x0, variant=variant, ftol=args.ftol, maxiter=args.iters,
+                                    fnorm=args.fnorm)
+            for k, r in last.items():
+                ts[k].append(r["time"] / max(1, r["iters"]))
+        med = {k: float(np.median(v)) for k, v in ts.items()}
+        a, c = last["py"], last["c++"]
+        print(f"\n-- {variant}, {args.iters} steps (fnorm={args.fnorm}) --")
+        print(f"trajectory max|x_py - x_c++| after 1/10/100 steps: "
+              + " / ".join(f"{d:.1e}" for d in traj))
+        for k in ("py", "py+cg", "c++"):
+            print(f"  {k:6s} {med[k] * 1e6:8.1f} us/iter   ratio to c++ "
+                  f"{med[k] / med['c++']:5.2f}   (runs: "
+                  + ", ".join(f"{t * 1e6:.0f}" for t in ts[k]) + ")")
+        print(f"  FIRE's own cost per iteration (time/iter - gradient/call): "
+              f"py {(med['py'] - t_gpy) * 1e6:.1f} us, py+cg {(med['py+cg'] - t_gc) * 1e6:.1f} us,"
+              f" c++ {(med['c++'] - t_gc) * 1e6:.1f} us")
+        print(f"  after {a['iters']}/{c['iters']} steps: energy py {a['energy']:.15e} "
+              f"c++ {c['energy']:.15e} (rel {abs(a['energy'] - c['energy']) / abs(c['energy']):.1e});"
+              f" fmax py {a['fmax']:.3e} c++ {c['fmax']:.3e}; max|dx| "
+              f"{np.abs(a['x'] - c['x']).max():.1e}")
+        rows.append(dict(W=W, variant=variant, **{f"t_{k}": v for k, v in med.items()},
+                         traj100=traj[-1]))
+
+    if W == args.converge_W:
+        print(f"\n-- to convergence at W = {W}: max|f| < {args.conv_ftol:g} "
+              f"({args.fnorm}) --")
+        for variant in VARIANTS:
+            a = py_fire(model, x0, variant, 500_000, args.conv_ftol, args.fnorm)
+            c = cnet.fire(x0, variant=variant, ftol=args.conv_ftol, maxiter=500_000,
+                          fnorm=args.fnorm)
+            fa = {fn: force_norm(model.gradient(a["x"]), model.free, fn)
+                  for fn in ("component", "node")}
+            fc = {fn: force_norm(model.gradient(c["x"]), model.free, fn)
+                  for fn in ("component", "node")}
+            ta, tc = a["time"] / a["iters"], c["time"] / c["iters"]
+            print(f"  {variant}: py {a['status']} in {a['iters']} steps {a['time']:.2f} s "
+                  f"({ta * 1e6:.0f} us/iter); c++ {c['status']} in {c['iters']} steps "
+                  f"{c['time']:.2f} s ({tc * 1e6:.0f} us/iter); ratio per iteration "
+                  f"{ta / tc:.2f}")
+            print(f"     energy py {a['energy']:.15e} c++ {c['energy']:.15e} "
+                  f"(rel {abs(a['energy'] - c['energy']) / abs(c['energy']):.1e}), "
+                  f"max|x_py - x_c++| {np.abs(a['x'] - c['x']).max():.1e}")
+            print(f"     final force (package gradient): py component {fa['component']:.2e} "
+                  f"node {fa['node']:.2e}; c++ component {fc['component']:.2e} "
+                  f"node {fc['node']:.2e}")
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--z", type=float, default=3.3)
+    ap.add_argument("--kappa", type=float, default=1e-5)
+    ap.add_argument("--gamma", type=float, default=0.2)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--iters", type=int, default=3000, help="steps per timed run")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--ftol", type=float, default=1e-14,
+                    help="stop rule of the timed runs (tiny: they run --iters steps)")
+    ap.add_argument("--converge-W", type=int, default=32,
+                    help="W at which both also run to convergence (0: none)")
+    ap.add_argument("--conv-ftol", type=float, default=1e-10)
+    ap.add_argument("--fnorm", choices=("component", "node"), default="component")
+    args = ap.parse_args(argv)
+    lib, how = build_library()
+    print(f"quasistatic {qs.__version__}, numpy {np.__version__}, python "
+          f"{platform.python_version()}; C++: {how}; OMP_NUM_THREADS="
+          f"{os.environ.get('OMP_NUM_THREADS', 'unset')}; load average "
+          + " ".join(f"{v:.2f}" for v in os.getloadavg()))
+    rows = []
+    for W in args.W:
+        rows += bench_W(lib, W, args)
+    print("\n=== summary: time per iteration (us) and ratio to the compiled FIRE ===")
+    print(f"{'W':>4} {'variant':>7} {'py':>8} {'py+cg':>8} {'c++':>8} {'py/c++':>7} "
+          f"{'py+cg/c++':>9}")
+    for r in rows:
+        print(f"{r['W']:4d} {r['variant']:>7} {r['t_py'] * 1e6:8.1f} {r['t_py+cg'] * 1e6:8.1f} "
+              f"{r['t_c++'] * 1e6:8.1f} {r['t_py'] / r['t_c++']:7.2f} "
+              f"{r['t_py+cg'] / r['t_c++']:9.2f}")
+    print("load average at the end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
+
+
+if __name__ == "__main__":
+    main()
