@@ -12,12 +12,16 @@ Three FIRE implementations, same parameters (the package's defaults) and stop ru
   FIRE loop itself, i.e. what the package reaches once the model's gradient is compiled;
 * ``c++``  : validation/cfire/fire.cpp, compiled here with ``g++ -O3 -march=native``.
 
-Printed per W and variant: time per iteration of each (median of ``--repeats`` runs of
+Printed per W and variant: CPU time per iteration of each (minimum of ``--repeats`` runs of
 ``--iters`` steps, interleaved, from one process), the ratios to ``c++`` (taken in the same
-run), the gradient's own time per call, and agreement: positions after 1, 10 and 100 steps
-(the trajectories must coincide to rounding), energies and force measures after the fixed
-number of steps.  At ``--converge-W`` both run to max |f| < ftol as well (iterations,
-energy, fmax by both criteria).
+run; CPU time, as the machine is shared), the gradient's own time per call, and agreement:
+positions after 1 to 100 steps, energies and force measures after the fixed number of
+steps.  The trajectory check uses a second build with ``-ffp-contract=off``, whose
+gradient follows numpy's rounding: with it both codes take the same steps to the last bit
+(the timed build contracts to FMA, and FIRE amplifies any rounding-level difference by
+~1.5x per step once dt = dtmax: the check prints the same growth between two Python runs
+from starts 1e-15 apart).  At ``--converge-W`` both run to convergence as well
+(iterations, energy, fmax by both criteria).
 
     OMP_NUM_THREADS=1 python validation/bench_fire.py            # W = 32 and 64
     OMP_NUM_THREADS=1 python validation/bench_fire.py --W 64 --iters 5000 --fnorm node
@@ -198,17 +202,42 @@ def py_fire(problem, x0, variant, iters, ftol, fnorm):
                 status=r.message.split(":")[0])
 
 
-def per_call(f, n):
+def per_call(f, n, repeats=3):
+    """CPU time per call of ``f`` (min over ``repeats`` loops of ``n`` calls)."""
     f()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        f()
-    return (time.perf_counter() - t0) / n
+    best = np.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        for _ in range(n):
+            f()
+        best = min(best, (time.process_time() - c0) / n)
+    return best
 
 
-def bench_W(lib, W, args):
+def trajectories(model, cnets, x0, variant, fnorm, steps=(1, 10, 30, 60, 100)):
+    """max |x_py - x_other| after k steps from the same start, k in ``steps``.
+
+    ``cnets``: name -> CNetwork.  A last row compares the Python FIRE with itself started
+    from x0 moved by 1e-15 (random, free DOFs): how fast FIRE itself amplifies a
+    rounding-level difference."""
+    rows = {name: [] for name in cnets}
+    rows["py(x0 + 1e-15)"] = []
+    x1 = x0 + 1e-15 * np.random.default_rng(0).standard_normal(len(x0)) * model.free
+    for k in steps:
+        a = py_fire(model, x0, variant, k, 0.0, fnorm)["x"]
+        for name, cn in cnets.items():
+            b = cn.fire(x0, variant=variant, ftol=0.0, maxiter=k, fnorm=fnorm)["x"]
+            rows[name].append(float(np.abs(a - b).max()))
+        b = py_fire(model, x1, variant, k, 0.0, fnorm)["x"]
+        rows["py(x0 + 1e-15)"].append(float(np.abs(a - b).max()))
+    return steps, rows
+
+
+def bench_W(libs, W, args):
+    lib, lib_exact = libs
     model, x0, info = scene(W, args.z, args.kappa, args.gamma, args.seed)
     cnet = CNetwork(lib, model)
+    cnet_exact = CNetwork(lib_exact, model)
     cprob = CompiledGradientProblem(cnet, model)
     print(f"\n=== W = {W}: N = {info['N']} nodes ({info['free']} free DOFs), "
           f"{info['bonds']} bonds, {info['triplets']} triplets; cut bond {info['cut']}, "
@@ -216,10 +245,12 @@ def bench_W(lib, W, args):
 
     # the energy and gradient agree between the two codes
     g_py = model.gradient(x0)
-    e_c, g_c = cnet.energy_gradient(x0, np.empty(model.n_dof))
     e_py = model.energy(x0)
-    print(f"gradient agreement at x0: max|g_py - g_c| = {np.abs(g_py - g_c).max():.1e}, "
-          f"energy rel. diff {abs(e_py - e_c) / abs(e_py):.1e}")
+    for name, cn in (("-O3 -march=native", cnet), ("+ -ffp-contract=off", cnet_exact)):
+        e_c, g_c = cn.energy_gradient(x0, np.empty(model.n_dof))
+        print(f"C++ {name}: gradient max|g_py - g_c| = {np.abs(g_py - g_c).max():.1e} "
+              f"(bit-identical entries {np.mean(g_py == g_c):.4f}), energy rel. diff "
+              f"{abs(e_py - e_c) / abs(e_py):.1e}")
     ncall = max(50, 20000 // max(1, W))
     buf = np.empty(model.n_dof)
     t_gpy = per_call(lambda: model.gradient(x0), ncall)
@@ -227,20 +258,16 @@ def bench_W(lib, W, args):
     has_into = getattr(model, "gradient_into", None) is not None
     if has_into:
         t_gpy_into = per_call(lambda: model.gradient_into(x0, buf), ncall)
-    print(f"gradient per call: package {t_gpy * 1e6:.0f} us"
-          + (f" (gradient_into {t_gpy_into * 1e6:.0f} us)" if has_into else
+    print(f"gradient per call (CPU): package {t_gpy * 1e6:.1f} us"
+          + (f" (gradient_into {t_gpy_into * 1e6:.1f} us)" if has_into else
              " (the model has no gradient_into)")
-          + f", C++ via ctypes {t_gc * 1e6:.0f} us")
+          + f", C++ through ctypes {t_gc * 1e6:.1f} us")
 
     rows = []
     for variant in VARIANTS:
-        # trajectories: positions after k steps from the same start
-        traj = []
-        for k in (1, 10, 100):
-            a = py_fire(model, x0, variant, k, 0.0, args.fnorm)["x"]
-            b = cnet.fire(x0, variant=variant, ftol=0.0, maxiter=k, fnorm=args.fnorm)["x"]
-            traj.append(float(np.abs(a - b).max()))
-        # per-iteration time: interleaved repeats, medians
+        steps, traj = trajectories(model, {"c++": cnet, "c++ no-FMA": cnet_exact}, x0,
+                                   variant, args.fnorm)
+        # per-iteration CPU time: interleaved repeats; the ratios use the minima
         ts = {"py": [], "py+cg": [], "c++": []}
         last = {}
         for _ in range(args.repeats):
@@ -249,28 +276,29 @@ def bench_W(lib, W, args):
             last["c++"] = cnet.fire(x0, variant=variant, ftol=args.ftol, maxiter=args.iters,
                                     fnorm=args.fnorm)
             for k, r in last.items():
-                ts[k].append(r["time"] / max(1, r["iters"]))
-        med = {k: float(np.median(v)) for k, v in ts.items()}
+                ts[k].append(r["cpu"] / max(1, r["iters"]))
+        best = {k: float(np.min(v)) for k, v in ts.items()}
         a, c = last["py"], last["c++"]
         print(f"\n-- {variant}, {args.iters} steps (fnorm={args.fnorm}) --")
-        print(f"trajectory max|x_py - x_c++| after 1/10/100 steps: "
-              + " / ".join(f"{d:.1e}" for d in traj))
+        print("trajectory: max|x_py - x| after " + "/".join(map(str, steps)) + " steps:")
+        for name, d in traj.items():
+            print(f"  {name:15s} " + "  ".join(f"{v:.1e}" for v in d))
         for k in ("py", "py+cg", "c++"):
-            print(f"  {k:6s} {med[k] * 1e6:8.1f} us/iter   ratio to c++ "
-                  f"{med[k] / med['c++']:5.2f}   (runs: "
-                  + ", ".join(f"{t * 1e6:.0f}" for t in ts[k]) + ")")
+            print(f"  {k:6s} {best[k] * 1e6:8.1f} us/iter   ratio to c++ "
+                  f"{best[k] / best['c++']:5.2f}   (CPU us/iter of the runs: "
+                  + ", ".join(f"{t * 1e6:.1f}" for t in ts[k]) + ")")
         print(f"  FIRE's own cost per iteration (time/iter - gradient/call): "
-              f"py {(med['py'] - t_gpy) * 1e6:.1f} us, py+cg {(med['py+cg'] - t_gc) * 1e6:.1f} us,"
-              f" c++ {(med['c++'] - t_gc) * 1e6:.1f} us")
+              f"py {(best['py'] - t_gpy) * 1e6:.1f} us, py+cg "
+              f"{(best['py+cg'] - t_gc) * 1e6:.1f} us, c++ {(best['c++'] - t_gc) * 1e6:.1f} us")
         print(f"  after {a['iters']}/{c['iters']} steps: energy py {a['energy']:.15e} "
-              f"c++ {c['energy']:.15e} (rel {abs(a['energy'] - c['energy']) / abs(c['energy']):.1e});"
-              f" fmax py {a['fmax']:.3e} c++ {c['fmax']:.3e}; max|dx| "
-              f"{np.abs(a['x'] - c['x']).max():.1e}")
-        rows.append(dict(W=W, variant=variant, **{f"t_{k}": v for k, v in med.items()},
-                         traj100=traj[-1]))
+              f"c++ {c['energy']:.15e} (rel "
+              f"{abs(a['energy'] - c['energy']) / abs(c['energy']):.1e}); fmax py "
+              f"{a['fmax']:.3e} c++ {c['fmax']:.3e}; max|dx| {np.abs(a['x'] - c['x']).max():.1e}")
+        rows.append(dict(W=W, variant=variant, **{f"t_{k}": v for k, v in best.items()},
+                         traj100=traj["c++ no-FMA"][-1], t_gpy=t_gpy, t_gc=t_gc))
 
     if W == args.converge_W:
-        print(f"\n-- to convergence at W = {W}: max|f| < {args.conv_ftol:g} "
+        print(f"\n-- to convergence at W = {W}: fmax < {args.conv_ftol:g} "
               f"({args.fnorm}) --")
         for variant in VARIANTS:
             a = py_fire(model, x0, variant, 500_000, args.conv_ftol, args.fnorm)
@@ -280,10 +308,10 @@ def bench_W(lib, W, args):
                   for fn in ("component", "node")}
             fc = {fn: force_norm(model.gradient(c["x"]), model.free, fn)
                   for fn in ("component", "node")}
-            ta, tc = a["time"] / a["iters"], c["time"] / c["iters"]
-            print(f"  {variant}: py {a['status']} in {a['iters']} steps {a['time']:.2f} s "
-                  f"({ta * 1e6:.0f} us/iter); c++ {c['status']} in {c['iters']} steps "
-                  f"{c['time']:.2f} s ({tc * 1e6:.0f} us/iter); ratio per iteration "
+            ta, tc = a["cpu"] / a["iters"], c["cpu"] / c["iters"]
+            print(f"  {variant}: py {a['status']} in {a['iters']} steps, {a['cpu']:.2f} s CPU "
+                  f"({ta * 1e6:.0f} us/iter); c++ {c['status']} in {c['iters']} steps, "
+                  f"{c['cpu']:.2f} s ({tc * 1e6:.0f} us/iter); ratio per iteration "
                   f"{ta / tc:.2f}")
             print(f"     energy py {a['energy']:.15e} c++ {c['energy']:.15e} "
                   f"(rel {abs(a['energy'] - c['energy']) / abs(c['energy']):.1e}), "
@@ -311,20 +339,22 @@ def main(argv=None):
     ap.add_argument("--fnorm", choices=("component", "node"), default="component")
     args = ap.parse_args(argv)
     lib, how = build_library()
+    lib_exact, _ = build_library(("-O3", "-march=native", "-ffp-contract=off"))
     print(f"quasistatic {qs.__version__}, numpy {np.__version__}, python "
           f"{platform.python_version()}; C++: {how}; OMP_NUM_THREADS="
           f"{os.environ.get('OMP_NUM_THREADS', 'unset')}; load average "
           + " ".join(f"{v:.2f}" for v in os.getloadavg()))
     rows = []
     for W in args.W:
-        rows += bench_W(lib, W, args)
-    print("\n=== summary: time per iteration (us) and ratio to the compiled FIRE ===")
+        rows += bench_W((lib, lib_exact), W, args)
+    print("\n=== summary: CPU time per iteration (us), ratio to the compiled FIRE; gradient "
+          "per call (us) ===")
     print(f"{'W':>4} {'variant':>7} {'py':>8} {'py+cg':>8} {'c++':>8} {'py/c++':>7} "
-          f"{'py+cg/c++':>9}")
+          f"{'py+cg/c++':>9} {'grad py':>8} {'grad c++':>8}")
     for r in rows:
         print(f"{r['W']:4d} {r['variant']:>7} {r['t_py'] * 1e6:8.1f} {r['t_py+cg'] * 1e6:8.1f} "
               f"{r['t_c++'] * 1e6:8.1f} {r['t_py'] / r['t_c++']:7.2f} "
-              f"{r['t_py+cg'] / r['t_c++']:9.2f}")
+              f"{r['t_py+cg'] / r['t_c++']:9.2f} {r['t_gpy'] * 1e6:8.1f} {r['t_gc'] * 1e6:8.1f}")
     print("load average at the end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
