@@ -64,6 +64,26 @@ def force_norm(g, free=None, fnorm="component"):
     raise ValueError(f"fnorm must be one of {FNORMS}, got {fnorm!r}")
 
 
+def _gradient_into(model):
+    """The model's buffer-writing gradient ``f(x, out) -> out``, or None.
+
+    ``gradient_into(x, out) -> out`` if the problem has it, else
+    ``energy_gradient_into(x, out) -> (E, out)`` with the energy dropped; problems with
+    neither are called through ``gradient(x)``.  A problem can switch its fast path off
+    with a false ``fast`` attribute (then ``gradient`` is its reference path)."""
+    if not getattr(model, "fast", True):
+        return None
+    f = getattr(model, "gradient_into", None)
+    if f is not None:
+        return f
+    eg = getattr(model, "energy_gradient_into", None)
+    if eg is not None:
+        def f(x, out):
+            return eg(x, out)[1]
+        return f
+    return None
+
+
 def _cap(dx, maxstep):
     """Scale dx so that no node moves more than ``maxstep``.
 
@@ -112,8 +132,11 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
     non-finite gradient the run stops with status NONFINITE (the message names the step)
     and returns the last positions with a finite gradient.
 
-    The model is used only through ``gradient(x)`` (or ``gradient_into(x, out)`` if it has
-    one), ``energy(x)`` once at the end and ``free``.  A callback receives a copy of ``x``.
+    The model is used only through its gradient, ``energy(x)`` once at the end and
+    ``free``.  The gradient is written into FIRE's own buffers when the model offers
+    ``gradient_into(x, out) -> out`` or ``energy_gradient_into(x, out) -> (E, out)``, else
+    taken from ``gradient(x)``; either way the steps are the same to the last bit as long as
+    the gradients are.  A callback receives a copy of ``x``.
     """
     if variant not in ("fire", "fire2"):
         raise ValueError(f"variant must be 'fire' or 'fire2', got {variant!r}")
@@ -123,7 +146,7 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
     free = np.asarray(model.free, bool)
     frozen = np.flatnonzero(~free)
     has_frozen = len(frozen) > 0
-    grad_into = getattr(model, "gradient_into", None)
+    grad_into = _gradient_into(model)
     x = np.array(x0, dtype=float, copy=True)
     n = len(x)
     # buffers: x/g double-buffered (the last finite state is kept without copying)
