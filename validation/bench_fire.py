@@ -18,9 +18,11 @@ run; CPU time, as the machine is shared), the gradient's own time per call, and 
 positions after 1 to 100 steps, energies and force measures after the fixed number of
 steps.  The trajectory check uses a second build with ``-ffp-contract=off``, whose
 gradient follows numpy's rounding: with it both codes take the same steps to the last bit
-(the timed build contracts to FMA, and FIRE amplifies any rounding-level difference by
-~1.5x per step once dt = dtmax: the check prints the same growth between two Python runs
-from starts 1e-15 apart).  At ``--converge-W`` both run to convergence as well
+when the Python FIRE runs on the model's numpy reference path (``model.fast = False``).
+The package's compiled gradient and the timed C++ build (FMA contraction) round
+differently, and FIRE amplifies any rounding-level difference by ~1.5x per step once
+dt = dtmax: the check prints the same growth between two Python runs from starts 1e-15
+apart.  At ``--converge-W`` both run to convergence as well
 (iterations, energy, fmax by both criteria).
 
     OMP_NUM_THREADS=1 python validation/bench_fire.py            # W = 32 and 64
@@ -31,6 +33,7 @@ Needs g++; the C++ code is a benchmark reference, not a dependency of the packag
 from __future__ import annotations
 
 import argparse
+import copy
 import ctypes
 import os
 import pathlib
@@ -214,22 +217,24 @@ def per_call(f, n, repeats=3):
     return best
 
 
-def trajectories(model, cnets, x0, variant, fnorm, steps=(1, 10, 30, 60, 100)):
-    """max |x_py - x_other| after k steps from the same start, k in ``steps``.
+def trajectories(pairs, model, x0, variant, fnorm, steps=(1, 10, 30, 60, 100)):
+    """max |x_py - x_c++| after k steps from the same start, k in ``steps``.
 
-    ``cnets``: name -> CNetwork.  A last row compares the Python FIRE with itself started
-    from x0 moved by 1e-15 (random, free DOFs): how fast FIRE itself amplifies a
-    rounding-level difference."""
-    rows = {name: [] for name in cnets}
-    rows["py(x0 + 1e-15)"] = []
+    ``pairs``: label -> (problem for the Python FIRE, CNetwork).  A last row compares the
+    Python FIRE with itself started from x0 moved by 1e-15 (random, free DOFs): how fast
+    FIRE itself amplifies a rounding-level difference."""
+    rows = {name: [] for name in pairs}
+    ctrl = "py vs py(x0 + 1e-15)"
+    rows[ctrl] = []
     x1 = x0 + 1e-15 * np.random.default_rng(0).standard_normal(len(x0)) * model.free
     for k in steps:
-        a = py_fire(model, x0, variant, k, 0.0, fnorm)["x"]
-        for name, cn in cnets.items():
+        for name, (prob, cn) in pairs.items():
+            a = py_fire(prob, x0, variant, k, 0.0, fnorm)["x"]
             b = cn.fire(x0, variant=variant, ftol=0.0, maxiter=k, fnorm=fnorm)["x"]
             rows[name].append(float(np.abs(a - b).max()))
+        a = py_fire(model, x0, variant, k, 0.0, fnorm)["x"]
         b = py_fire(model, x1, variant, k, 0.0, fnorm)["x"]
-        rows["py(x0 + 1e-15)"].append(float(np.abs(a - b).max()))
+        rows[ctrl].append(float(np.abs(a - b).max()))
     return steps, rows
 
 
@@ -265,8 +270,14 @@ def bench_W(libs, W, args):
 
     rows = []
     for variant in VARIANTS:
-        steps, traj = trajectories(model, {"c++": cnet, "c++ no-FMA": cnet_exact}, x0,
-                                   variant, args.fnorm)
+        pairs = {"package vs c++": (model, cnet)}
+        if getattr(model, "fast", False):
+            ref = copy.copy(model)
+            ref.fast = False  # the model's numpy reference path
+            pairs["numpy model vs c++ no-FMA"] = (ref, cnet_exact)
+        else:
+            pairs["package vs c++ no-FMA"] = (model, cnet_exact)
+        steps, traj = trajectories(pairs, model, x0, variant, args.fnorm)
         # per-iteration CPU time: interleaved repeats; the ratios use the minima
         ts = {"py": [], "py+cg": [], "c++": []}
         last = {}
@@ -282,7 +293,7 @@ def bench_W(libs, W, args):
         print(f"\n-- {variant}, {args.iters} steps (fnorm={args.fnorm}) --")
         print("trajectory: max|x_py - x| after " + "/".join(map(str, steps)) + " steps:")
         for name, d in traj.items():
-            print(f"  {name:15s} " + "  ".join(f"{v:.1e}" for v in d))
+            print(f"  {name:28s} " + "  ".join(f"{v:.1e}" for v in d))
         for k in ("py", "py+cg", "c++"):
             print(f"  {k:6s} {best[k] * 1e6:8.1f} us/iter   ratio to c++ "
                   f"{best[k] / best['c++']:5.2f}   (CPU us/iter of the runs: "
@@ -295,7 +306,7 @@ def bench_W(libs, W, args):
               f"{abs(a['energy'] - c['energy']) / abs(c['energy']):.1e}); fmax py "
               f"{a['fmax']:.3e} c++ {c['fmax']:.3e}; max|dx| {np.abs(a['x'] - c['x']).max():.1e}")
         rows.append(dict(W=W, variant=variant, **{f"t_{k}": v for k, v in best.items()},
-                         traj100=traj["c++ no-FMA"][-1], t_gpy=t_gpy, t_gc=t_gc))
+                         t_gpy=t_gpy, t_gc=t_gc))
 
     if W == args.converge_W:
         print(f"\n-- to convergence at W = {W}: fmax < {args.conv_ftol:g} "

@@ -24,6 +24,8 @@ FNORMS = ("component", "node")
 _SQRT2_UP = math.sqrt(2.0) * (1.0 + 1e-12)
 #: slack on norm bounds: far above the rounding of a dot product of 2N terms
 _UP = 1.0 + 1e-12
+#: slack on the lower bound |g|^2/n of fmax^2: above the rounding of |g|^2 for n < 1e6
+_LB_UP = 1.0 + 1e-9
 _maxr, _minr = np.maximum.reduce, np.minimum.reduce
 
 
@@ -176,20 +178,28 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
     where = ""
     it = 0
     fire2 = variant == "fire2"
+    n_count = int(free.sum()) if fnorm == "component" else int((free[0::2] | free[1::2]).sum())
+    inf = math.inf
+    thr = n_count * target * target * _LB_UP if n_count else inf
     isfinite, sqrt = math.isfinite, math.sqrt
     multiply, subtract, add = np.multiply, np.subtract, np.add
     # (x, g): current state, finite at the top of each iteration; (xb, gb): the previous
     for it in range(1, maxiter + 1):
-        fm = measure(g)
-        if not isfinite(fm):
-            status, where = Status.NONFINITE, f"gradient at FIRE step {it}"
-            if it > 1:
-                x, g = xb, gb
-            break
-        if fm < target:
-            status = Status.SUCCESS
-            it -= 1
-            break
+        # the stop test: |g|^2 / n is a lower bound of fmax^2 (n free components, or free
+        # nodes for the node measure), so while |g|^2 >= thr the test fails for sure and
+        # the (finite) |g|^2 needed below anyway replaces the pass for fmax
+        gg = float(g.dot(g))
+        if not thr <= gg < inf:
+            fm = measure(g)
+            if not isfinite(fm):
+                status, where = Status.NONFINITE, f"gradient at FIRE step {it}"
+                if it > 1:
+                    x, g = xb, gb
+                break
+            if fm < target:
+                status = Status.SUCCESS
+                it -= 1
+                break
         # F = -g throughout: every product with F is written as a product with g and a
         # sign flip, which is exact, so the trajectory is that of the textbook formulas
         P = -float(g.dot(v))
@@ -218,7 +228,7 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
                 v.fill(0.0)
             multiply(g, dt, out=tmp)
             subtract(v, tmp, out=v)                     # v += dt F
-            vn, fn = sqrt(float(v.dot(v))), sqrt(float(g.dot(g)))
+            vn, fn = sqrt(float(v.dot(v))), sqrt(gg)
             if fn > 0.0:
                 multiply(v, 1.0 - alpha, out=v)         # v = (1 - a) v + a |v|/|F| F
                 multiply(g, alpha * (vn / fn), out=tmp)
@@ -227,7 +237,7 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
             vbound = vn
         else:
             if P > 0.0:
-                vn, fn = sqrt(float(v.dot(v))), sqrt(float(g.dot(g)))
+                vn, fn = sqrt(float(v.dot(v))), sqrt(gg)
                 multiply(v, 1.0 - alpha, out=v)
                 multiply(g, alpha * (vn / fn), out=tmp)
                 subtract(v, tmp, out=v)
