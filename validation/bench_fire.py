@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 import quasistatic as qs
-from quasistatic.solvers.fire import fire, force_norm
+from quasistatic.solvers.fire import _gradient_into, fire, force_norm
 
 HERE = pathlib.Path(__file__).resolve().parent
 SRC = HERE / "cfire" / "fire.cpp"
@@ -258,15 +258,37 @@ def bench_W(libs, W, args):
               f"{abs(e_py - e_c) / abs(e_py):.1e}")
     ncall = max(50, 20000 // max(1, W))
     buf = np.empty(model.n_dof)
-    t_gpy = per_call(lambda: model.gradient(x0), ncall)
+    fast = _gradient_into(model)  # the path fire() calls
+    if fast is not None:
+        t_gpy = per_call(lambda: fast(x0, buf), ncall)
+        how = "buffered (energy_gradient_into / gradient_into)"
+    else:
+        t_gpy = per_call(lambda: model.gradient(x0), ncall)
+        how = "gradient()"
     t_gc = per_call(lambda: cprob.gradient_into(x0, buf), ncall)
-    has_into = getattr(model, "gradient_into", None) is not None
-    if has_into:
-        t_gpy_into = per_call(lambda: model.gradient_into(x0, buf), ncall)
-    print(f"gradient per call (CPU): package {t_gpy * 1e6:.1f} us"
-          + (f" (gradient_into {t_gpy_into * 1e6:.1f} us)" if has_into else
-             " (the model has no gradient_into)")
-          + f", C++ through ctypes {t_gc * 1e6:.1f} us")
+    print(f"gradient per call (CPU), as fire() calls it: package {t_gpy * 1e6:.1f} us "
+          f"[{how}], C++ through ctypes {t_gc * 1e6:.1f} us")
+
+    # the Python FIRE loop alone: a problem whose gradient is a copy of a fixed vector
+    g_fixed = np.where(model.free, model.gradient(x0), 0.0)
+
+    class Fixed:
+        free, n_dof = model.free, model.n_dof
+
+        def gradient_into(self, x, out):
+            out[:] = g_fixed
+            return out
+
+        def energy(self, x):
+            return 0.0
+
+    t_copy = per_call(lambda: Fixed().gradient_into(x0, buf), ncall)
+    loop = {}
+    for variant in VARIANTS:
+        loop[variant] = min(py_fire(Fixed(), x0, variant, args.iters, 0.0, args.fnorm)["cpu"]
+                            for _ in range(args.repeats)) / args.iters - t_copy
+    print("Python FIRE loop alone (gradient replaced by a copy, copy subtracted): "
+          + ", ".join(f"{v} {t * 1e6:.1f} us/iter" for v, t in loop.items()))
 
     rows = []
     for variant in VARIANTS:
@@ -306,7 +328,7 @@ def bench_W(libs, W, args):
               f"{abs(a['energy'] - c['energy']) / abs(c['energy']):.1e}); fmax py "
               f"{a['fmax']:.3e} c++ {c['fmax']:.3e}; max|dx| {np.abs(a['x'] - c['x']).max():.1e}")
         rows.append(dict(W=W, variant=variant, **{f"t_{k}": v for k, v in best.items()},
-                         t_gpy=t_gpy, t_gc=t_gc))
+                         t_gpy=t_gpy, t_gc=t_gc, t_loop=loop[variant]))
 
     if W == args.converge_W:
         print(f"\n-- to convergence at W = {W}: fmax < {args.conv_ftol:g} "
@@ -359,13 +381,14 @@ def main(argv=None):
     for W in args.W:
         rows += bench_W((lib, lib_exact), W, args)
     print("\n=== summary: CPU time per iteration (us), ratio to the compiled FIRE; gradient "
-          "per call (us) ===")
+          "per call (us); the loop without the gradient (us/iter; c++: time - gradient) ===")
     print(f"{'W':>4} {'variant':>7} {'py':>8} {'py+cg':>8} {'c++':>8} {'py/c++':>7} "
-          f"{'py+cg/c++':>9} {'grad py':>8} {'grad c++':>8}")
+          f"{'py+cg/c++':>9} {'grad py':>8} {'grad c++':>8} {'py loop':>8} {'c++ loop':>8}")
     for r in rows:
         print(f"{r['W']:4d} {r['variant']:>7} {r['t_py'] * 1e6:8.1f} {r['t_py+cg'] * 1e6:8.1f} "
               f"{r['t_c++'] * 1e6:8.1f} {r['t_py'] / r['t_c++']:7.2f} "
-              f"{r['t_py+cg'] / r['t_c++']:9.2f} {r['t_gpy'] * 1e6:8.1f} {r['t_gc'] * 1e6:8.1f}")
+              f"{r['t_py+cg'] / r['t_c++']:9.2f} {r['t_gpy'] * 1e6:8.1f} {r['t_gc'] * 1e6:8.1f} "
+              f"{r['t_loop'] * 1e6:8.1f} {(r['t_c++'] - r['t_gc']) * 1e6:8.1f}")
     print("load average at the end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
