@@ -16,7 +16,7 @@ Printed per W and variant: CPU time per iteration of each (minimum of ``--repeat
 ``--iters`` steps, interleaved, from one process), the ratios to ``c++`` (taken in the same
 run; CPU time, as the machine is shared), the gradient's own time per call, and agreement:
 positions after 1 to 100 steps, energies and force measures after the fixed number of
-steps.  The trajectory check uses a second build with ``-ffp-contract=off``, whose
+steps.  The trajectory check uses a second build, ``-ffp-contract=off -DCFIRE_NUMPY_ORDER``, whose
 gradient follows numpy's rounding: with it both codes take the same steps to the last bit
 when the Python FIRE runs on the model's numpy reference path (``model.fast = False``).
 The package's compiled gradient and the timed C++ build (FMA contraction) round
@@ -251,7 +251,8 @@ def bench_W(libs, W, args):
     # the energy and gradient agree between the two codes
     g_py = model.gradient(x0)
     e_py = model.energy(x0)
-    for name, cn in (("-O3 -march=native", cnet), ("+ -ffp-contract=off", cnet_exact)):
+    for name, cn in (("-O3 -march=native", cnet),
+                     ("+ -ffp-contract=off -DCFIRE_NUMPY_ORDER", cnet_exact)):
         e_c, g_c = cn.energy_gradient(x0, np.empty(model.n_dof))
         print(f"C++ {name}: gradient max|g_py - g_c| = {np.abs(g_py - g_c).max():.1e} "
               f"(bit-identical entries {np.mean(g_py == g_c):.4f}), energy rel. diff "
@@ -372,7 +373,8 @@ def main(argv=None):
     ap.add_argument("--fnorm", choices=("component", "node"), default="component")
     args = ap.parse_args(argv)
     lib, how = build_library()
-    lib_exact, _ = build_library(("-O3", "-march=native", "-ffp-contract=off"))
+    lib_exact, _ = build_library(("-O3", "-march=native", "-ffp-contract=off",
+                                  "-DCFIRE_NUMPY_ORDER"))
     print(f"quasistatic {qs.__version__}, numpy {np.__version__}, python "
           f"{platform.python_version()}; C++: {how}; OMP_NUM_THREADS="
           f"{os.environ.get('OMP_NUM_THREADS', 'unset')}; load average "

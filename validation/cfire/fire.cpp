@@ -46,16 +46,21 @@ inline double wrap(double a) {
     return r - PI;
 }
 
-// Energy, and the gradient dE/dx into g (n_dof) if want_g; gb is scratch (n_dof) for the
-// bending part.  The arithmetic follows quasistatic/energy.py operation by operation
-// (l = sqrt(dx dx + dy dy), g = (k ext) (d / l), J = (-ey, ex) / |e|^2, stretching and
-// bending accumulated node by node in term order, then added), so that built with
-// -ffp-contract=off the gradient is the numpy one to the last bit.
+// Energy, and the gradient dE/dx into g (n_dof) if want_g; gb is scratch (n_dof).
+// Built with -DCFIRE_NUMPY_ORDER (and -ffp-contract=off) the arithmetic follows
+// quasistatic/energy.py's numpy path operation by operation (g = (k ext) (d / l),
+// J = (-ey, ex) / |e|^2, stretching and bending accumulated separately in term order, then
+// added), so that the gradient is the numpy one to the last bit.  The default build
+// accumulates both into g directly (one pass less; the timed reference).
 double energy_gradient(const Net& n, const double* x, double* g, double* gb, bool want_g) {
-    if (want_g) {
-        std::memset(g, 0, sizeof(double) * n.n_dof);
-        std::memset(gb, 0, sizeof(double) * n.n_dof);
-    }
+#ifdef CFIRE_NUMPY_ORDER
+    double* gbend = gb;
+    if (want_g) std::memset(gb, 0, sizeof(double) * n.n_dof);
+#else
+    double* gbend = g;
+    (void)gb;
+#endif
+    if (want_g) std::memset(g, 0, sizeof(double) * n.n_dof);
     double Es = 0.0, Eb = 0.0;
     for (int64_t b = 0; b < n.M; ++b) {
         const int64_t i = n.bonds[2 * b], j = n.bonds[2 * b + 1];
@@ -86,19 +91,20 @@ double energy_gradient(const Net& n, const double* x, double* g, double* gb, boo
             // dE/de1 = -w (-ay, ax)/|e1|^2 ; dE/de2 = w (-by, bx)/|e2|^2
             const double g1x = w * (-(-ay / ra)), g1y = w * (-(ax / ra));
             const double g2x = w * (-by / rb), g2y = w * (bx / rb);
-            gb[2 * i] += -g1x; gb[2 * i + 1] += -g1y;
-            gb[2 * j] += g1x + -g2x; gb[2 * j + 1] += g1y + -g2y;
-            gb[2 * k] += g2x; gb[2 * k + 1] += g2y;
+            gbend[2 * i] += -g1x; gbend[2 * i + 1] += -g1y;
+            gbend[2 * j] += g1x + -g2x; gbend[2 * j + 1] += g1y + -g2y;
+            gbend[2 * k] += g2x; gbend[2 * k + 1] += g2y;
         }
     }
+#ifdef CFIRE_NUMPY_ORDER
     if (want_g && n.T > 0)
         for (int64_t a = 0; a < n.n_dof; ++a) g[a] += gb[a];
+#endif
     return Es + Eb;
 }
 
-inline void zero_frozen(const uint8_t* freem, double* g, int64_t n) {
-    for (int64_t a = 0; a < n; ++a)
-        if (!freem[a]) g[a] = 0.0;
+inline void zero_frozen(const std::vector<int64_t>& frozen, double* g) {
+    for (int64_t a : frozen) g[a] = 0.0;
 }
 
 // max |component| (fnorm = 0) or max per-node Euclidean norm (fnorm = 1); NaN propagates
@@ -120,10 +126,29 @@ double fmax_of(const double* g, int64_t n, int fnorm) {
     return bad ? NAN : m;
 }
 
+// dot products with 8 independent partial sums (vectorisable without -ffast-math, and not
+// bound by the latency of one chain of additions)
 inline double dot(const double* a, const double* b, int64_t n) {
-    double s = 0.0;
-    for (int64_t i = 0; i < n; ++i) s += a[i] * b[i];
-    return s;
+    double s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    int64_t i = 0;
+    for (; i + 8 <= n; i += 8)
+        for (int r = 0; r < 8; ++r) s[r] += a[i + r] * b[i + r];
+    for (; i < n; ++i) s[0] += a[i] * b[i];
+    return ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
+}
+
+// a.b and a.a in one pass
+inline void dot2(const double* a, const double* b, int64_t n, double& ab, double& aa) {
+    double s[4] = {0, 0, 0, 0}, q[4] = {0, 0, 0, 0};
+    int64_t i = 0;
+    for (; i + 4 <= n; i += 4)
+        for (int r = 0; r < 4; ++r) {
+            s[r] += a[i + r] * b[i + r];
+            q[r] += a[i + r] * a[i + r];
+        }
+    for (; i < n; ++i) { s[0] += a[i] * b[i]; q[0] += a[i] * a[i]; }
+    ab = (s[0] + s[1]) + (s[2] + s[3]);
+    aa = (q[0] + q[1]) + (q[2] + q[3]);
 }
 
 }  // namespace
@@ -166,10 +191,13 @@ double cf_gradient(void* ctx, const double* x, double* g) {
 //   out:  energy, fmax, dt, alpha (on return)
 // Returns the number of steps taken; *status: 0 converged, 1 maxiter, 2 stalled,
 // 3 non-finite gradient (x is then the last position with a finite gradient).
+// The loop is written for speed: fused passes, positions and gradients double-buffered
+// (no copies), the fmax pass skipped while |g|^2/n already proves fmax >= ftol, the step
+// cap's node norms skipped while the whole step |dt v| is below maxstep.
 int64_t cf_fire(int64_t n_dof, const uint8_t* freem, int64_t M, const int64_t* bonds,
                 const double* shift, const double* l0, double mu, int64_t T,
                 const int64_t* trip, const double* tshift, const double* phi0,
-                const double* kb, double* x, const double* dpar, const int64_t* ipar,
+                const double* kb, double* x_io, const double* dpar, const int64_t* ipar,
                 double* out, int64_t* status) {
     Net n{n_dof, M, bonds, shift, l0, mu, T, trip, tshift, phi0, kb};
     double dt = dpar[0];
@@ -178,27 +206,40 @@ int64_t cf_fire(int64_t n_dof, const uint8_t* freem, int64_t M, const int64_t* b
     const int64_t maxiter = ipar[0], n_delay = ipar[1], n_uphill_max = ipar[2];
     const bool initial_delay = ipar[3] != 0, fire2 = ipar[4] != 0;
     const int fnorm = static_cast<int>(ipar[5]);
+    const int64_t N = n_dof;
 
-    std::vector<double> v(n_dof, 0.0), g(n_dof), gb(n_dof), dx(n_dof), x_ok(x, x + n_dof);
-    energy_gradient(n, x, g.data(), gb.data(), true);
-    zero_frozen(freem, g.data(), n_dof);
+    std::vector<int64_t> frozen;
+    int64_t n_count = 0;
+    for (int64_t a = 0; a < N; ++a) {
+        if (!freem[a]) frozen.push_back(a);
+        else if (fnorm == 0 || a % 2 == 0 || !freem[a - 1]) ++n_count;
+    }
+    const double thr = n_count ? n_count * ftol * ftol * (1.0 + 1e-9) : INFINITY;
+
+    std::vector<double> v(N, 0.0), gbuf0(N), gbuf1(N), scratch(N), xbuf(x_io, x_io + N),
+        xbuf2(N);
+    double *x = xbuf.data(), *xn = xbuf2.data(), *g = gbuf0.data(), *gn = gbuf1.data();
+    double* V = v.data();
+    energy_gradient(n, x, g, scratch.data(), true);
+    zero_frozen(frozen, g);
     double alpha = alpha0;
     int64_t n_pos = 0, n_neg = 0, it = 0;
     *status = 1;
-    double fm = 0.0;
     for (it = 1; it <= maxiter; ++it) {
-        fm = fmax_of(g.data(), n_dof, fnorm);
-        if (!std::isfinite(fm)) {
-            *status = 3;
-            std::memcpy(x, x_ok.data(), sizeof(double) * n_dof);
-            energy_gradient(n, x, g.data(), gb.data(), true);
-            zero_frozen(freem, g.data(), n_dof);
-            break;
+        double gv, gg;
+        dot2(g, V, N, gv, gg);
+        if (!(thr <= gg && gg < INFINITY)) {
+            const double fm = fmax_of(g, N, fnorm);
+            if (!std::isfinite(fm)) {
+                *status = 3;
+                if (it > 1) std::swap(x, xn), std::swap(g, gn);
+                break;
+            }
+            if (fm < ftol) { *status = 0; --it; break; }
         }
-        std::memcpy(x_ok.data(), x, sizeof(double) * n_dof);
-        if (fm < ftol) { *status = 0; --it; break; }
-        // P = F . v with F = -g
-        const double P = -dot(g.data(), v.data(), n_dof);
+        const double P = -gv;  // F . v with F = -g
+        const double* xfrom = x;
+        double vn;
         if (fire2) {
             if (P > 0.0) {
                 ++n_pos; n_neg = 0;
@@ -211,47 +252,89 @@ int64_t cf_fire(int64_t n_dof, const uint8_t* freem, int64_t M, const int64_t* b
                     alpha = alpha0;
                 }
                 const double h = 0.5 * dt;
-                for (int64_t a = 0; a < n_dof; ++a) { x[a] -= h * v[a]; v[a] = 0.0; }
+                for (int64_t a = 0; a < N; ++a) { xn[a] = x[a] - h * V[a]; V[a] = 0.0; }
+                xfrom = xn;
             }
-            for (int64_t a = 0; a < n_dof; ++a) v[a] -= dt * g[a];
-            const double vn = std::sqrt(dot(v.data(), v.data(), n_dof));
-            const double fn = std::sqrt(dot(g.data(), g.data(), n_dof));
+            // v += dt F, |v|^2 in the same pass
+            double q[4] = {0, 0, 0, 0};
+            int64_t a = 0;
+            for (; a + 4 <= N; a += 4)
+                for (int r = 0; r < 4; ++r) {
+                    const double w = V[a + r] - dt * g[a + r];
+                    V[a + r] = w;
+                    q[r] += w * w;
+                }
+            for (; a < N; ++a) { V[a] -= dt * g[a]; q[0] += V[a] * V[a]; }
+            vn = std::sqrt((q[0] + q[1]) + (q[2] + q[3]));
+            const double fn = std::sqrt(gg);
             if (fn > 0.0) {
                 const double c1 = 1.0 - alpha, c2 = alpha * (vn / fn);
-                for (int64_t a = 0; a < n_dof; ++a) v[a] = c1 * v[a] - c2 * g[a];
+                if (dt * vn * (1.0 + 1e-12) < maxstep) {  // no node can exceed maxstep
+                    for (int64_t b = 0; b < N; ++b) {
+                        V[b] = c1 * V[b] - c2 * g[b];
+                        xn[b] = xfrom[b] + dt * V[b];
+                    }
+                    goto stepped;
+                }
+                for (int64_t b = 0; b < N; ++b) V[b] = c1 * V[b] - c2 * g[b];
             }
         } else {
             if (P > 0.0) {
-                const double vn = std::sqrt(dot(v.data(), v.data(), n_dof));
-                const double fn = std::sqrt(dot(g.data(), g.data(), n_dof));
-                const double c1 = 1.0 - alpha, c2 = alpha * (vn / fn);
-                for (int64_t a = 0; a < n_dof; ++a) v[a] = c1 * v[a] - c2 * g[a];
+                const double vn0 = std::sqrt(dot(V, V, N)), fn = std::sqrt(gg);
+                const double c1 = 1.0 - alpha, c2 = alpha * (vn0 / fn);
+                // dt and alpha change after the mixing, before v += dt F (Bitzek et al.)
                 if (n_pos > n_delay) { dt = std::fmin(dt * f_inc, dtmax); alpha *= f_alpha; }
                 ++n_pos;
+                double q[4] = {0, 0, 0, 0};
+                int64_t a = 0;
+                for (; a + 4 <= N; a += 4)
+                    for (int r = 0; r < 4; ++r) {
+                        const double w = (c1 * V[a + r] - c2 * g[a + r]) - dt * g[a + r];
+                        V[a + r] = w;
+                        q[r] += w * w;
+                    }
+                for (; a < N; ++a) {
+                    V[a] = (c1 * V[a] - c2 * g[a]) - dt * g[a];
+                    q[0] += V[a] * V[a];
+                }
+                vn = std::sqrt((q[0] + q[1]) + (q[2] + q[3]));
             } else {
-                std::fill(v.begin(), v.end(), 0.0);
                 dt *= f_dec;
                 alpha = alpha0;
                 n_pos = 0;
+                double q = 0.0;
+                for (int64_t a = 0; a < N; ++a) { V[a] = -(dt * g[a]); q += V[a] * V[a]; }
+                vn = std::sqrt(q);
             }
-            for (int64_t a = 0; a < n_dof; ++a) v[a] -= dt * g[a];
         }
-        // step dt v, scaled so that no node moves more than maxstep
-        double m2 = 0.0;
-        for (int64_t a = 0; a < n_dof; a += 2) {
-            dx[a] = dt * v[a]; dx[a + 1] = dt * v[a + 1];
-            const double s = dx[a] * dx[a] + dx[a + 1] * dx[a + 1];
-            if (s > m2) m2 = s;
+        // the step dt v, scaled so that no node moves more than maxstep
+        if (dt * vn * (1.0 + 1e-12) < maxstep) {
+            for (int64_t a = 0; a < N; ++a) xn[a] = xfrom[a] + dt * V[a];
+        } else {
+            double m2 = 0.0;
+            for (int64_t a = 0; a < N; a += 2) {
+                const double sx = dt * V[a], sy = dt * V[a + 1];
+                const double s2 = sx * sx + sy * sy;
+                if (s2 > m2) m2 = s2;
+            }
+            const double m = std::sqrt(m2);
+            if (m > maxstep) {
+                const double sc = maxstep / m;
+                for (int64_t a = 0; a < N; ++a) xn[a] = xfrom[a] + (dt * V[a]) * sc;
+            } else {
+                for (int64_t a = 0; a < N; ++a) xn[a] = xfrom[a] + dt * V[a];
+            }
         }
-        const double m = std::sqrt(m2);
-        const double sc = (m > maxstep) ? maxstep / m : 1.0;
-        for (int64_t a = 0; a < n_dof; ++a) x[a] += (sc == 1.0) ? dx[a] : dx[a] * sc;
-        energy_gradient(n, x, g.data(), gb.data(), true);
-        zero_frozen(freem, g.data(), n_dof);
+    stepped:
+        energy_gradient(n, xn, gn, scratch.data(), true);
+        zero_frozen(frozen, gn);
+        std::swap(x, xn);
+        std::swap(g, gn);
     }
     if (it > maxiter) it = maxiter;
+    std::memcpy(x_io, x, sizeof(double) * N);
     out[0] = energy_gradient(n, x, nullptr, nullptr, false);
-    out[1] = fmax_of(g.data(), n_dof, fnorm);
+    out[1] = fmax_of(g, N, fnorm);
     out[2] = dt;
     out[3] = alpha;
     return it;
