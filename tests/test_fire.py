@@ -9,7 +9,7 @@ import pytest
 
 import quasistatic as q
 from quasistatic.solvers import Status, fire, relax
-from quasistatic.solvers.fire import _cap, force_norm
+from quasistatic.solvers.fire import COMPILED, _cap, force_norm
 
 
 # ----------------------------------------------------------------------------- reference
@@ -144,29 +144,56 @@ class _GradientOnly:
 # ----------------------------------------------------------------------------- identity
 @pytest.mark.parametrize("variant", ["fire", "fire2"])
 @pytest.mark.parametrize("fast", [True, False])
-def test_buffered_loop_is_bit_identical_to_reference(cut_scene, variant, fast):
-    # the rewrite changed no arithmetic: F = -g folded into sign flips (exact), the same
-    # dot products, the cap's scaling only where the exact rule scales.  Same positions to
-    # the last bit, after a fixed number of steps and at convergence, on the model's
-    # compiled gradient (energy_gradient_into) and on its numpy path (gradient)
+def test_numpy_loop_is_bit_identical_to_reference(cut_scene, variant, fast):
+    # the buffered numpy loop changed no arithmetic: F = -g folded into sign flips (exact),
+    # the same dot products, the cap's scaling only where the exact rule scales.  Same
+    # positions to the last bit, after a fixed number of steps and at convergence, on the
+    # model's compiled gradient (energy_gradient_into) and on its numpy path (gradient)
     m, x0 = cut_scene
     m = copy.copy(m)
     m.fast = fast and getattr(m, "fast", False)
     for maxiter, ftol in ((300, 1e-10), (200_000, 1e-10)):
         xr, itr, sr = _reference_fire(m, x0, ftol=ftol, maxiter=maxiter, variant=variant)
-        r = fire(m, x0, ftol=ftol, maxiter=maxiter, variant=variant, check_minimum=False)
+        r = fire(m, x0, ftol=ftol, maxiter=maxiter, variant=variant, compiled=False,
+                 check_minimum=False)
         assert np.array_equal(r.x, xr)
         assert r.fire_iters == itr and r.status == sr
     assert sr == Status.SUCCESS
 
 
+@pytest.mark.skipif(not COMPILED, reason="numba not installed")
 @pytest.mark.parametrize("variant", ["fire", "fire2"])
-def test_gradient_paths_are_bit_identical(cut_scene, variant):
+@pytest.mark.parametrize("fnorm", ["component", "node"])
+def test_compiled_step_follows_the_reference(cut_scene, variant, fnorm):
+    # the compiled step applies the same operations per element; only its dot products
+    # sum in another order than BLAS.  The first 100 steps agree to 1e-12 (FIRE amplifies
+    # rounding differences later, ~1.5x per step at dt = dtmax); both converge to the same
+    # minimum in nearly the same number of steps
     m, x0 = cut_scene
-    r0 = fire(m, x0, ftol=1e-9, variant=variant, check_minimum=False)
+    for k in (1, 10, 100):
+        xr, _, _ = _reference_fire(m, x0, ftol=0.0, maxiter=k, variant=variant) \
+            if fnorm == "component" else (fire(m, x0, ftol=0.0, maxiter=k, variant=variant,
+                                               fnorm=fnorm, compiled=False).x, 0, 0)
+        r = fire(m, x0, ftol=0.0, maxiter=k, variant=variant, fnorm=fnorm, compiled=True)
+        assert np.abs(r.x - xr).max() < 1e-12
+        assert r.fire_iters == k
+    a = fire(m, x0, variant=variant, fnorm=fnorm, compiled=False, check_minimum=False)
+    b = fire(m, x0, variant=variant, fnorm=fnorm, compiled=True, check_minimum=False)
+    assert a.success and b.success
+    assert b.energy == pytest.approx(a.energy, rel=1e-12)
+    assert abs(b.fire_iters - a.fire_iters) <= 0.02 * a.fire_iters
+    assert b.fmax < 1e-10 and force_norm(m.gradient(b.x), m.free, fnorm) == b.fmax
+
+
+@pytest.mark.parametrize("variant", ["fire", "fire2"])
+@pytest.mark.parametrize("compiled", [False, None])
+def test_gradient_paths_are_bit_identical(cut_scene, variant, compiled):
+    m, x0 = cut_scene
+    kw = dict(ftol=1e-9, variant=variant, compiled=compiled, check_minimum=False)
+    r0 = fire(m, x0, **kw)
     p = _IntoOnly(m)
-    r1 = fire(p, x0, ftol=1e-9, variant=variant, check_minimum=False)
-    r2 = fire(_GradientOnly(m), x0, ftol=1e-9, variant=variant, check_minimum=False)
+    r1 = fire(p, x0, **kw)
+    r2 = fire(_GradientOnly(m), x0, **kw)
     assert r0.success and p.calls == r1.nfev - 1
     for r in (r1, r2):
         assert np.array_equal(r.x, r0.x) and r.fire_iters == r0.fire_iters
@@ -191,26 +218,34 @@ def test_step_cap_matches_reference_when_active(cut_scene, monkeypatch):
     for variant in ("fire", "fire2"):
         scaled.clear()
         xr, itr, _ = _reference_fire(m, x1, maxiter=400, variant=variant, maxstep=1e-3)
-        r = fire(m, x1, maxiter=400, variant=variant, maxstep=1e-3, check_minimum=False)
+        r = fire(m, x1, maxiter=400, variant=variant, maxstep=1e-3, compiled=False,
+                 check_minimum=False)
         assert np.array_equal(r.x, xr) and r.fire_iters == itr
         assert sum(scaled) > 50
+        if COMPILED:  # the compiled step's own cap: same steps to rounding
+            rc = fire(m, x1, maxiter=400, variant=variant, maxstep=1e-3, compiled=True,
+                      check_minimum=False)
+            assert np.abs(rc.x - xr).max() < 1e-12
 
 
-def test_x0_not_modified_and_callback_gets_copies(cut_scene):
+@pytest.mark.parametrize("compiled", [False, None])
+def test_x0_not_modified_and_callback_gets_copies(cut_scene, compiled):
     m, x0 = cut_scene
     keep = x0.copy()
     seen = []
-    fire(m, x0, maxiter=5, callback=lambda r: seen.append(r.x), check_minimum=False)
+    fire(m, x0, maxiter=5, callback=lambda r: seen.append(r.x), compiled=compiled,
+         check_minimum=False)
     assert np.array_equal(x0, keep)
     assert len(seen) == 5 and not any(np.array_equal(seen[0], s) for s in seen[1:])
 
 
 # ----------------------------------------------------------------------------- criteria
-def test_node_criterion_stops_only_when_every_node_is_below_ftol(cut_scene):
+@pytest.mark.parametrize("compiled", [False, None])
+def test_node_criterion_stops_only_when_every_node_is_below_ftol(cut_scene, compiled):
     m, x0 = cut_scene
     ftol = 1e-8
     trace = []
-    r = fire(m, x0, ftol=ftol, fnorm="node", check_minimum=False,
+    r = fire(m, x0, ftol=ftol, fnorm="node", check_minimum=False, compiled=compiled,
              callback=lambda res: trace.append(res.fmax))
     assert r.success and r.fnorm == "node"
     node = _node_fmax(m, r.x)
@@ -219,10 +254,11 @@ def test_node_criterion_stops_only_when_every_node_is_below_ftol(cut_scene):
     assert trace[-1] < ftol and min(trace[:-1]) >= ftol
     # the component criterion at the same ftol stops no later, on the same path: the
     # criterion changes only where the run stops
-    rc = fire(m, x0, ftol=ftol, fnorm="component", check_minimum=False)
+    rc = fire(m, x0, ftol=ftol, fnorm="component", check_minimum=False, compiled=compiled)
     assert rc.success and rc.fire_iters <= r.fire_iters
     assert force_norm(m.gradient(rc.x), m.free) < ftol
-    rn = fire(m, x0, ftol=0.0, maxiter=rc.fire_iters, fnorm="node", check_minimum=False)
+    rn = fire(m, x0, ftol=0.0, maxiter=rc.fire_iters, fnorm="node", check_minimum=False,
+              compiled=compiled)
     assert np.array_equal(rn.x, rc.x)
 
 
@@ -261,7 +297,8 @@ def test_same_minimum_from_near_start(variant, fnorm):
     assert rf.fmax < 1e-10 and rf.fnorm == fnorm
 
 
-def test_nonfinite_gradient_returns_last_finite_state(cut_scene):
+@pytest.mark.parametrize("compiled", [False, None])
+def test_nonfinite_gradient_returns_last_finite_state(cut_scene, compiled):
     m, x0 = cut_scene
 
     class Breaks(_GradientOnly):
@@ -277,11 +314,14 @@ def test_nonfinite_gradient_returns_last_finite_state(cut_scene):
             return g
 
     xr, itr, sr = _reference_fire(Breaks(m, 50), x0, maxiter=1000)
-    r = fire(Breaks(m, 50), x0, maxiter=1000, check_minimum=False)
+    r = fire(Breaks(m, 50), x0, maxiter=1000, compiled=compiled, check_minimum=False)
     assert sr == Status.NONFINITE and r.status == Status.NONFINITE
     assert "step 51" in r.message
-    assert np.array_equal(r.x, xr)
+    if compiled is False:
+        assert np.array_equal(r.x, xr)
+    else:
+        assert np.abs(r.x - xr).max() < 1e-12
     assert np.isfinite(r.fmax)
     # non-finite at the start: x0 itself is returned
-    r = fire(Breaks(m, 0), x0, maxiter=10, check_minimum=False)
+    r = fire(Breaks(m, 0), x0, maxiter=10, compiled=compiled, check_minimum=False)
     assert r.status == Status.NONFINITE and np.array_equal(r.x, x0)
