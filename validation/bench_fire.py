@@ -4,9 +4,11 @@ Scene: ``make_network(W, z, kappa, gamma, seed)`` relaxed to max |f| < 1e-10, on
 load-bearing bond (|tension| >= 10% of the largest) cut with ``Network.remove_bonds``, the
 model rebuilt; every run starts from the relaxed positions of the uncut network.
 
-Three FIRE implementations, same parameters (the package's defaults) and stop rule:
+Four FIRE runs, same parameters (the package's defaults) and stop rule:
 
-* ``py``   : ``quasistatic.solvers.fire`` on the package's model (what a user runs);
+* ``py``   : ``quasistatic.solvers.fire`` on the package's model (what a user runs: the
+  compiled FIRE step when numba is installed, the model's compiled gradient);
+* ``py(np)``: the same with ``compiled=False`` (fire()'s numpy loop, the bit-exact reference);
 * ``py+cg``: the same Python FIRE on a problem whose gradient is the compiled one (the
   C++ gradient called through ctypes).  Its ratio to ``c++`` is the cost of the Python
   FIRE loop itself, i.e. what the package reaches once the model's gradient is compiled;
@@ -196,10 +198,10 @@ def scene(W, z, kappa, gamma, seed):
     return model, x0, info
 
 
-def py_fire(problem, x0, variant, iters, ftol, fnorm):
+def py_fire(problem, x0, variant, iters, ftol, fnorm, compiled=None):
     c0 = time.process_time()
     r = fire(problem, x0, variant=variant, maxiter=iters, ftol=ftol, fnorm=fnorm,
-             check_minimum=False)
+             compiled=compiled, check_minimum=False)
     return dict(x=r.x, iters=int(r.fire_iters), energy=float(r.energy), fmax=float(r.fmax),
                 time=float(r.time["total"]), cpu=time.process_time() - c0,
                 status=r.message.split(":")[0])
@@ -284,12 +286,16 @@ def bench_W(libs, W, args):
             return 0.0
 
     t_copy = per_call(lambda: Fixed().gradient_into(x0, buf), ncall)
-    loop = {}
+    loop, loop_np = {}, {}
     for variant in VARIANTS:
-        loop[variant] = min(py_fire(Fixed(), x0, variant, args.iters, 0.0, args.fnorm)["cpu"]
-                            for _ in range(args.repeats)) / args.iters - t_copy
+        for d, comp in ((loop, None), (loop_np, False)):
+            d[variant] = min(py_fire(Fixed(), x0, variant, args.iters, 0.0, args.fnorm,
+                                     compiled=comp)["cpu"]
+                             for _ in range(args.repeats)) / args.iters - t_copy
     print("Python FIRE loop alone (gradient replaced by a copy, copy subtracted): "
-          + ", ".join(f"{v} {t * 1e6:.1f} us/iter" for v, t in loop.items()))
+          + ", ".join(f"{v} {t * 1e6:.1f} us/iter" for v, t in loop.items())
+          + "; numpy loop (compiled=False): "
+          + ", ".join(f"{v} {t * 1e6:.1f} us/iter" for v, t in loop_np.items()))
 
     rows = []
     for variant in VARIANTS:
@@ -302,10 +308,12 @@ def bench_W(libs, W, args):
             pairs["package vs c++ no-FMA"] = (model, cnet_exact)
         steps, traj = trajectories(pairs, model, x0, variant, args.fnorm)
         # per-iteration CPU time: interleaved repeats; the ratios use the minima
-        ts = {"py": [], "py+cg": [], "c++": []}
+        ts = {"py": [], "py(np)": [], "py+cg": [], "c++": []}
         last = {}
         for _ in range(args.repeats):
             last["py"] = py_fire(model, x0, variant, args.iters, args.ftol, args.fnorm)
+            last["py(np)"] = py_fire(model, x0, variant, args.iters, args.ftol, args.fnorm,
+                                     compiled=False)
             last["py+cg"] = py_fire(cprob, x0, variant, args.iters, args.ftol, args.fnorm)
             last["c++"] = cnet.fire(x0, variant=variant, ftol=args.ftol, maxiter=args.iters,
                                     fnorm=args.fnorm)
@@ -317,7 +325,7 @@ def bench_W(libs, W, args):
         print("trajectory: max|x_py - x| after " + "/".join(map(str, steps)) + " steps:")
         for name, d in traj.items():
             print(f"  {name:28s} " + "  ".join(f"{v:.1e}" for v in d))
-        for k in ("py", "py+cg", "c++"):
+        for k in ("py", "py(np)", "py+cg", "c++"):
             print(f"  {k:6s} {best[k] * 1e6:8.1f} us/iter   ratio to c++ "
                   f"{best[k] / best['c++']:5.2f}   (CPU us/iter of the runs: "
                   + ", ".join(f"{t * 1e6:.1f}" for t in ts[k]) + ")")
@@ -329,7 +337,8 @@ def bench_W(libs, W, args):
               f"{abs(a['energy'] - c['energy']) / abs(c['energy']):.1e}); fmax py "
               f"{a['fmax']:.3e} c++ {c['fmax']:.3e}; max|dx| {np.abs(a['x'] - c['x']).max():.1e}")
         rows.append(dict(W=W, variant=variant, **{f"t_{k}": v for k, v in best.items()},
-                         t_gpy=t_gpy, t_gc=t_gc, t_loop=loop[variant]))
+                         t_gpy=t_gpy, t_gc=t_gc, t_loop=loop[variant],
+                         t_loop_np=loop_np[variant]))
 
     if W == args.converge_W:
         print(f"\n-- to convergence at W = {W}: fmax < {args.conv_ftol:g} "
@@ -384,13 +393,16 @@ def main(argv=None):
         rows += bench_W((lib, lib_exact), W, args)
     print("\n=== summary: CPU time per iteration (us), ratio to the compiled FIRE; gradient "
           "per call (us); the loop without the gradient (us/iter; c++: time - gradient) ===")
-    print(f"{'W':>4} {'variant':>7} {'py':>8} {'py+cg':>8} {'c++':>8} {'py/c++':>7} "
-          f"{'py+cg/c++':>9} {'grad py':>8} {'grad c++':>8} {'py loop':>8} {'c++ loop':>8}")
+    print(f"{'W':>4} {'variant':>7} {'py':>7} {'py(np)':>7} {'py+cg':>7} {'c++':>7} "
+          f"{'py/c++':>7} {'np/c++':>7} {'py+cg/c++':>9} {'grad py':>8} {'grad c++':>8} "
+          f"{'loop py':>8} {'loop np':>8} {'loop c++':>8}")
     for r in rows:
-        print(f"{r['W']:4d} {r['variant']:>7} {r['t_py'] * 1e6:8.1f} {r['t_py+cg'] * 1e6:8.1f} "
-              f"{r['t_c++'] * 1e6:8.1f} {r['t_py'] / r['t_c++']:7.2f} "
-              f"{r['t_py+cg'] / r['t_c++']:9.2f} {r['t_gpy'] * 1e6:8.1f} {r['t_gc'] * 1e6:8.1f} "
-              f"{r['t_loop'] * 1e6:8.1f} {(r['t_c++'] - r['t_gc']) * 1e6:8.1f}")
+        c = r["t_c++"]
+        print(f"{r['W']:4d} {r['variant']:>7} {r['t_py'] * 1e6:7.1f} {r['t_py(np)'] * 1e6:7.1f} "
+              f"{r['t_py+cg'] * 1e6:7.1f} {c * 1e6:7.1f} {r['t_py'] / c:7.2f} "
+              f"{r['t_py(np)'] / c:7.2f} {r['t_py+cg'] / c:9.2f} {r['t_gpy'] * 1e6:8.1f} "
+              f"{r['t_gc'] * 1e6:8.1f} {r['t_loop'] * 1e6:8.1f} {r['t_loop_np'] * 1e6:8.1f} "
+              f"{(c - r['t_gc']) * 1e6:8.1f}")
     print("load average at the end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
