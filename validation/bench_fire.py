@@ -9,23 +9,26 @@ Four FIRE runs, same parameters (the package's defaults) and stop rule:
 * ``py``   : ``quasistatic.solvers.fire`` on the package's model (what a user runs: the
   compiled FIRE step when numba is installed, the model's compiled gradient);
 * ``py(np)``: the same with ``compiled=False`` (fire()'s numpy loop, the bit-exact reference);
-* ``py+cg``: the same Python FIRE on a problem whose gradient is the compiled one (the
-  C++ gradient called through ctypes).  Its ratio to ``c++`` is the cost of the Python
-  FIRE loop itself, i.e. what the package reaches once the model's gradient is compiled;
+* ``py+cg``: ``fire()`` on a problem whose gradient is the C++ one (called through ctypes):
+  its ratio to ``c++`` isolates fire()'s own cost from the model's gradient kernel;
 * ``c++``  : validation/cfire/fire.cpp, compiled here with ``g++ -O3 -march=native``.
+
+Also printed: the Python loop alone (the gradient replaced by a copy of a fixed vector),
+for the compiled step and for the numpy loop.
 
 Printed per W and variant: CPU time per iteration of each (minimum of ``--repeats`` runs of
 ``--iters`` steps, interleaved, from one process), the ratios to ``c++`` (taken in the same
 run; CPU time, as the machine is shared), the gradient's own time per call, and agreement:
 positions after 1 to 100 steps, energies and force measures after the fixed number of
-steps.  The trajectory check uses a second build, ``-ffp-contract=off -DCFIRE_NUMPY_ORDER``, whose
-gradient follows numpy's rounding: with it both codes take the same steps to the last bit
-when the Python FIRE runs on the model's numpy reference path (``model.fast = False``).
+steps.  The trajectory check uses a second build, ``-ffp-contract=off
+-DCFIRE_NUMPY_ORDER``, whose gradient follows numpy's rounding: with it both codes take
+the same steps to the last bit when the Python FIRE runs on the model's numpy reference
+path (``model.fast = False``).
 The package's compiled gradient and the timed C++ build (FMA contraction) round
 differently, and FIRE amplifies any rounding-level difference by ~1.5x per step once
 dt = dtmax: the check prints the same growth between two Python runs from starts 1e-15
-apart.  At ``--converge-W`` both run to convergence as well
-(iterations, energy, fmax by both criteria).
+apart.  At ``--converge-W`` both run to convergence as well (iterations, energy, fmax by
+both criteria).
 
     OMP_NUM_THREADS=1 python validation/bench_fire.py            # W = 32 and 64
     OMP_NUM_THREADS=1 python validation/bench_fire.py --W 64 --iters 5000 --fnorm node
