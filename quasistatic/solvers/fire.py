@@ -4,11 +4,13 @@ Unit masses; time in units of sqrt(m l0 / mu).  The stiffest normal mode of thes
 has omega^2 <= max row sum of |H| ~ 12 mu/l0, so semi-implicit Euler is stable for dt below
 ~0.5; ``dtmax`` defaults to 0.5 and every step is capped at ``maxstep`` (l0) per node.
 
-Cost per iteration: one gradient plus about a dozen passes over (2N,) vectors, all into
-preallocated buffers (no temporaries).  The solver sees only the problem: it calls
-``model.gradient(x)``, or ``model.gradient_into(x, out) -> out`` when the model has it (a
-fast path writing into a buffer FIRE owns).  validation/bench_fire.py compares the time per
-iteration with a compiled FIRE on the same network.
+Cost per iteration: one gradient plus the vector work of the step, either one compiled
+numba call (:func:`_step_py`, the default when numba is installed) or about ten numpy calls
+into preallocated buffers (``compiled=False``; bit-identical to the textbook formulas).  The
+solver sees only the problem: it calls ``model.gradient_into(x, out) -> out`` or
+``model.energy_gradient_into(x, out) -> (E, out)`` when the model has one (writing into
+buffers FIRE owns), else ``model.gradient(x)``.  validation/bench_fire.py compares the time
+per iteration with a compiled C++ FIRE on the same network (docs/performance.md, FIRE).
 """
 from __future__ import annotations
 
@@ -27,10 +29,6 @@ _UP = 1.0 + 1e-12
 #: slack on the lower bound |g|^2/n of fmax^2: above the rounding of |g|^2 for n < 1e6
 _LB_UP = 1.0 + 1e-9
 _maxr, _minr = np.maximum.reduce, np.minimum.reduce
-
-
-def _fmax(g, free):
-    return float(np.max(np.abs(g[free]))) if np.any(free) else 0.0
 
 
 def _fmax_component(g):
