@@ -377,7 +377,7 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
     frozen = np.flatnonzero(~free)
     has_frozen = len(frozen) > 0
     grad_into = _gradient_into(model)
-    x = np.array(x0, dtype=float, copy=True)
+    x = np.array(x0, dtype=float, copy=True).reshape(-1)
     n = len(x)
     # buffers: x/g double-buffered (the last finite state is kept without copying)
     xb = np.empty(n)
@@ -389,7 +389,7 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
         g = grad_into(x, np.empty(n))
         gb = np.empty(n)
     else:
-        g = model.gradient(x)
+        g = np.ascontiguousarray(model.gradient(x), dtype=float)
         gb = None
     if has_frozen:
         g[frozen] = 0.0
@@ -434,7 +434,7 @@ def fire(model, x0, *, ftol=1e-10, maxiter=200_000, variant="fire2", dt=0.1, dtm
             if grad_into is not None:
                 gb = grad_into(xb, gb)
             else:
-                gb = model.gradient(xb)
+                gb = np.ascontiguousarray(model.gradient(xb), dtype=float)
             x, xb = xb, x
             g, gb = gb, g
             nfev += 1
