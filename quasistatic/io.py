@@ -22,7 +22,10 @@ lets :func:`load_network` rebuild the exact :class:`~quasistatic.network.Network
 """
 from __future__ import annotations
 
+import glob
 import os
+import re
+import threading
 
 import h5py
 import numpy as np
@@ -30,6 +33,7 @@ import numpy as np
 from . import __version__
 from .lattice import triangular_lattice
 from .network import Network
+from .records import RECORD_DTYPE, array_to_rows, records_to_array
 
 NETWORK_FORMAT = "quasistatic.network"
 
@@ -80,15 +84,172 @@ def read_network(group: h5py.Group) -> Network:
 
 def save_network(path, net: Network) -> None:
     """Write ``net`` to a new HDF5 file at ``path`` (written to a temporary, then renamed)."""
-    tmp = f"{path}.tmp"
-    with h5py.File(tmp, "w") as f:
-        write_network(f, net)
-    os.replace(tmp, path)
+    check_output_path(path, "path")
+    tmp = tmp_name(path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            write_network(f, net)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def load_network(path, group: str = "/") -> Network:
-    with h5py.File(path, "r") as f:
+    with open_h5(path, "load") as f:
+        if group not in f:
+            raise ValueError(f"load: {os.fspath(path)!r} has no group {group!r}")
         return read_network(f[group])
+
+
+# ---------------------------------------------------------------------------------------
+# paths: checks before any work, unique temporaries, one writer per file
+# ---------------------------------------------------------------------------------------
+def check_output_path(path, what: str = "out") -> str:
+    """Refuse, before any work, an output path that cannot be written: a directory, a
+    missing or read-only parent directory, a read-only file.  ``what`` names the parameter
+    in the message.  Returns the path as ``str``."""
+    if path is None or (isinstance(path, str) and not path):
+        raise ValueError(f"{what}: give a file name")
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{what} must be a path (str or os.PathLike), got "
+                        f"{type(path).__name__} {path!r}")
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ValueError(f"{what}: {path!r} is a directory; give a file name")
+    d = os.path.dirname(os.path.abspath(path)) or "."
+    if not os.path.isdir(d):
+        raise ValueError(f"{what}: directory {d!r} does not exist")
+    if not os.access(d, os.W_OK):
+        raise ValueError(f"{what}: directory {d!r} is not writable")
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        raise ValueError(f"{what}: file {path!r} is not writable")
+    return path
+
+
+_check_writable = check_output_path  # the old private name
+
+
+def tmp_name(path) -> str:
+    """A temporary name next to ``path`` that no other process uses: ``<path>.<pid>.tmp``
+    (the same directory, so that ``os.replace`` onto ``path`` is atomic)."""
+    return f"{os.fspath(path)}.{os.getpid()}.tmp"
+
+
+def open_h5(path, what: str):
+    """Open an existing HDF5 file read-only, or raise ValueError saying what is wrong with
+    it (missing, a directory, not HDF5 or corrupt), with ``what`` naming the parameter."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{what} must be a path (str or os.PathLike), got "
+                        f"{type(path).__name__} {path!r}")
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ValueError(f"{what}: {path!r} does not exist")
+    if os.path.isdir(path):
+        raise ValueError(f"{what}: {path!r} is a directory, not an HDF5 file")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise ValueError(f"{what}: {path!r} is not a readable HDF5 file (corrupt or another "
+                         f"format: {exc})") from None
+
+
+_HELD: dict = {}  # (lock path, thread id) -> [file handle, depth]
+_HELD_GUARD = threading.Lock()
+
+
+class WriterLock:
+    """The one-writer rule of an output file: an exclusive ``flock`` on ``<path>.lock``,
+    held until :meth:`release` (or until the process dies: the kernel drops the lock even
+    on SIGKILL; the empty lock file may stay and is reused).
+
+    A second process, or another thread of this one, asking for the same file is refused
+    at once with ValueError naming the holder's pid.  The same thread may nest (a sweep
+    worker holds the lock of its run file while the run takes it again).  The lock cannot
+    sit on ``path`` itself: every checkpoint replaces that file by another inode.
+    """
+
+    def __init__(self, path, what: str = "out"):
+        self.path = os.fspath(path)
+        self.lock_path = self.path + ".lock"
+        self._key = (os.path.realpath(self.lock_path), threading.get_ident())
+        with _HELD_GUARD:
+            if self._key in _HELD:
+                _HELD[self._key][1] += 1
+                return
+            others = [k for k in _HELD if k[0] == self._key[0]]
+            if others:
+                raise ValueError(f"{what}: {self.path!r} is being written by another thread "
+                                 f"of this process")
+            _HELD[self._key] = [self._acquire(what), 1]
+
+    def _acquire(self, what):
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no lock (documented in docs/usage.md)
+            return None
+        while True:
+            fh = open(self.lock_path, "a+")  # "a": never truncates a holder's pid
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                fh.seek(0)
+                holder = fh.read().strip() or "unknown"
+                fh.close()
+                raise ValueError(f"{what}: {self.path!r} is being written by another process "
+                                 f"(pid {holder}); wait for it to end, or write another "
+                                 f"file") from None
+            # a holder that finished between our open and our flock unlinked the file we
+            # locked: then someone else may lock a new one, so start again on the new one
+            try:
+                st = os.stat(self.lock_path)
+            except FileNotFoundError:
+                fh.close()
+                continue
+            fs = os.fstat(fh.fileno())
+            if (st.st_ino, st.st_dev) != (fs.st_ino, fs.st_dev):
+                fh.close()
+                continue
+            fh.truncate(0)
+            fh.write(f"{os.getpid()}\n")
+            fh.flush()
+            return fh
+
+    def release(self) -> None:
+        with _HELD_GUARD:
+            entry = _HELD.get(self._key)
+            if entry is None:
+                return
+            entry[1] -= 1
+            if entry[1] > 0:
+                return
+            del _HELD[self._key]
+            fh = entry[0]
+            if fh is not None:
+                try:
+                    os.remove(self.lock_path)  # while still holding it (see _acquire)
+                except FileNotFoundError:
+                    pass
+                fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def remove_stale_temporaries(path) -> None:
+    """Remove ``<path>.<pid>.tmp`` (and the older ``<path>.tmp``) left by killed writers.
+    Call only while holding the :class:`WriterLock` of ``path``."""
+    path = os.fspath(path)
+    pat = re.compile(re.escape(os.path.basename(path)) + r"(\.\d+)?\.tmp$")
+    for f in glob.glob(glob.escape(path) + "*.tmp"):
+        if pat.fullmatch(os.path.basename(f)):
+            try:
+                os.remove(f)
+            except OSError:
+                pass
 
 
 # ---------------------------------------------------------------------------------------
@@ -179,64 +340,87 @@ RESUME_KEYS = ("W", "z0", "gamma", "kappa", "mu", "c", "alpha0", "seed", "ftol",
                "snapshot_every")
 
 
-def _check_writable(path) -> None:
-    d = os.path.dirname(os.path.abspath(path)) or "."
-    if not os.path.isdir(d):
-        raise ValueError(f"out: directory {d!r} does not exist")
-    if not os.access(d, os.W_OK):
-        raise ValueError(f"out: directory {d!r} is not writable")
-    if os.path.exists(path) and not os.access(path, os.W_OK):
-        raise ValueError(f"out: file {path!r} is not writable")
+def _plain(v):
+    """An HDF5 attribute as a plain Python value (str, int, float, bool)."""
+    if isinstance(v, bytes):
+        return v.decode()
+    return v.item() if hasattr(v, "item") else v
+
+
+def read_run_params(path, what: str = "resume") -> dict:
+    """The parameters stored in a severing run file (root attributes, plain values).
+
+    Raises ValueError (naming ``what``) when the file is missing, not HDF5, corrupt or not
+    a severing run."""
+    with open_h5(path, what) as f:
+        if _plain(f.attrs.get("format")) != RUN_FORMAT:
+            raise ValueError(f"{what}: {os.fspath(path)!r} is not a quasistatic severing run")
+        return {k: _plain(v) for k, v in f.attrs.items()}
 
 
 class RunFile:
-    """The HDF5 record of a severing run, always complete on disk.
+    """The HDF5 record of a severing run, always complete on disk, with one writer.
 
-    Layout (docs/io.md): root attrs = every parameter, ``package_version``, ``status``,
+    Layout (docs/usage.md): root attrs = every parameter, ``package_version``, ``status``,
     ``stop_reason``; ``network0/`` the initial network (:func:`write_network`);
     ``events`` an extendable chunked table (one row per event, dtype
-    :data:`quasistatic.severing.RECORD_DTYPE`); ``pruned_bonds`` + ``pruned_offsets`` the
+    :data:`quasistatic.records.RECORD_DTYPE`); ``pruned_bonds`` + ``pruned_offsets`` the
     bonds pruned with each event (ragged, CSR style); ``snapshots/positions`` (S, N, 2),
     ``snapshots/active`` (S, M), ``snapshots/event`` (S,); ``checkpoint/`` positions, active
-    mask, RNG state (JSON), t, event, number of rows.
+    mask, RNG state (JSON), t, log_t, event, number of rows.
 
-    Every flush copies the file, appends to the copy and renames it over the original
-    (``os.replace`` is atomic), so a run killed at any moment, SIGKILL included, leaves the
-    file of its last checkpoint: readable, and resumable to exactly the same events.
+    Every write goes to ``<path>.<pid>.tmp`` (a copy of the file, edited) and is renamed
+    over the original (``os.replace`` is atomic), so a run killed at any moment, SIGKILL
+    included, leaves the file of its last write: readable, and resumable to exactly the
+    same events.  The file first appears with the event-0 checkpoint in it.  The object
+    holds the :class:`WriterLock` of ``path`` from construction to :meth:`close`: a second
+    writer is refused at once.
     """
 
     def __init__(self, path, params, *, resume=False, overwrite=True):
-        self.path = os.fspath(path)
+        self.path = check_output_path(path, "out")
         self.params = params
         self.checkpoint = None
         self.rows, self.pruned = [], []
-        self.n_written = 0
-        _check_writable(self.path)
-        if resume:
-            self._load_for_resume()
-        elif os.path.exists(self.path) and not overwrite:
+        self.n_written = 0  # rows up to the checkpoint on disk
+        self._snap_trim = False
+        self._tmp = tmp_name(self.path)
+        if not resume and os.path.exists(self.path) and not overwrite:
             raise ValueError(f"out: {self.path!r} exists; resume it or choose another name")
+        self._lock = WriterLock(self.path, "out")
+        try:
+            remove_stale_temporaries(self.path)
+            if resume:
+                self._load_for_resume()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the writer lock (and remove a temporary of ours, if any)."""
+        if os.path.exists(self._tmp):
+            os.remove(self._tmp)
+        self._lock.release()
 
     # -- resume -----------------------------------------------------------------------
     def _load_for_resume(self):
         import json
 
-        from .severing import RECORD_DTYPE
-
-        if not os.path.exists(self.path):
-            raise ValueError(f"resume: {self.path!r} does not exist")
-        with h5py.File(self.path, "r") as f:
-            if f.attrs.get("format") != RUN_FORMAT:
-                raise ValueError(f"resume: {self.path!r} is not a quasistatic severing run")
-            mine = self.params.to_dict()
-            for k in RESUME_KEYS:
-                stored = f.attrs[k]
-                stored = stored.decode() if isinstance(stored, bytes) else stored
-                if stored != mine[k] and not (isinstance(stored, float) and np.isnan(stored)):
-                    raise ValueError(f"resume: parameter {k} differs from the stored run "
-                                     f"({mine[k]!r} given, {stored!r} stored)")
+        stored = read_run_params(self.path, "resume")
+        mine = self.params.to_dict()
+        for k in RESUME_KEYS:
+            if k not in stored:
+                raise ValueError(f"resume: {self.path!r} does not store the parameter {k}")
+            if stored[k] != mine[k]:
+                raise ValueError(f"resume: parameter {k} differs from the stored run "
+                                 f"({mine[k]!r} given, {stored[k]!r} stored)")
+        with open_h5(self.path, "resume") as f:
             if "checkpoint" not in f:
                 raise ValueError(f"resume: {self.path!r} has no checkpoint")
+            if f["events"].dtype != RECORD_DTYPE:
+                raise ValueError(f"resume: {self.path!r} was written with another record "
+                                 f"layout (package {stored.get('package_version')}); it can "
+                                 f"be read but not continued by this version")
             ck = f["checkpoint"]
             n = int(ck.attrs["n_rows"])
             ev = f["events"][:n]
@@ -247,55 +431,56 @@ class RunFile:
             net.x = ck["positions"][()]
             rng = np.random.default_rng()
             rng.bit_generator.state = json.loads(ck.attrs["rng_state"])
-            self.checkpoint = dict(network=net, rng=rng, t=float(ck.attrs["t"]),
-                                   event=int(ck.attrs["event"]))
-        self.rows = [{k: (v.decode() if isinstance(v, bytes) else v.item())
-                      for k, v in zip(RECORD_DTYPE.names, r)} for r in ev]
+            t = float(ck.attrs["t"])
+            self.checkpoint = dict(network=net, rng=rng, t=t, event=int(ck.attrs["event"]),
+                                   log_t=float(ck.attrs["log_t"]))
+        self.rows = array_to_rows(ev)
         self.pruned = [flat[offs[i]:offs[i + 1]] for i in range(n)]
         self.n_written = n
         self._snap_trim = True
 
     # -- writing ----------------------------------------------------------------------
-    def write_initial(self, net):
-        tmp = self.path + ".tmp"
-        with h5py.File(tmp, "w") as f:
-            attrs = {k: ("" if v is None else v) for k, v in self.params.to_dict().items()}
-            f.attrs.update(attrs)
-            f.attrs.update(format=RUN_FORMAT, format_version=1, package_version=__version__,
-                           status="running", stop_reason="")
-            write_network(f.create_group("network0"), net)
-            from .severing import RECORD_DTYPE
+    def _init_file(self, f, net):
+        attrs = {k: ("" if v is None else v) for k, v in self.params.to_dict().items()}
+        f.attrs.update(attrs)
+        f.attrs.update(format=RUN_FORMAT, format_version=2, package_version=__version__,
+                       status="running", stop_reason="")
+        write_network(f.create_group("network0"), net)
+        f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
+                         dtype=RECORD_DTYPE)
+        f.create_dataset("pruned_offsets", data=np.zeros(1, np.int64), maxshape=(None,),
+                         chunks=(1024,))
+        f.create_dataset("pruned_bonds", shape=(0,), maxshape=(None,), chunks=(1024,),
+                         dtype=np.int64)
+        g = f.create_group("snapshots")
+        N, M = net.lattice.n_nodes, net.lattice.n_bonds
+        g.create_dataset("event", shape=(0,), maxshape=(None,), chunks=(64,), dtype=np.int64)
+        g.create_dataset("positions", shape=(0, N, 2), maxshape=(None, N, 2),
+                         chunks=(1, N, 2), dtype=np.float64, compression="gzip")
+        g.create_dataset("active", shape=(0, M), maxshape=(None, M), chunks=(1, M),
+                         dtype=bool, compression="gzip")
 
-            f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
-                             dtype=RECORD_DTYPE)
-            f.create_dataset("pruned_offsets", data=np.zeros(1, np.int64), maxshape=(None,),
-                             chunks=(1024,))
-            f.create_dataset("pruned_bonds", shape=(0,), maxshape=(None,), chunks=(1024,),
-                             dtype=np.int64)
-            g = f.create_group("snapshots")
-            N, M = net.lattice.n_nodes, net.lattice.n_bonds
-            g.create_dataset("event", shape=(0,), maxshape=(None,), chunks=(64,), dtype=np.int64)
-            g.create_dataset("positions", shape=(0, N, 2), maxshape=(None, N, 2),
-                             chunks=(1, N, 2), dtype=np.float64, compression="gzip")
-            g.create_dataset("active", shape=(0, M), maxshape=(None, M), chunks=(1, M),
-                             dtype=bool, compression="gzip")
-        os.replace(tmp, self.path)
-
-    def _commit(self, edit):
-        """Copy, edit the copy, rename over the original: the file is never half-written."""
+    def _commit(self, edit, *, fresh_network=None):
+        """Copy (or, with ``fresh_network``, create), edit the copy, rename it over the
+        original: the file on disk is never half-written."""
         import shutil
 
-        tmp = self.path + ".tmp"
-        shutil.copyfile(self.path, tmp)
-        with h5py.File(tmp, "a") as f:
-            edit(f)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
+        tmp = self._tmp
+        if fresh_network is None:
+            shutil.copyfile(self.path, tmp)
+        try:
+            with h5py.File(tmp, "w" if fresh_network is not None else "a") as f:
+                if fresh_network is not None:
+                    self._init_file(f, fresh_network)
+                edit(f)
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.path)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
 
     def _append_rows(self, f, rows, pruned):
-        from .severing import records_to_array
-
         ev = f["events"]
         n0 = ev.shape[0]
         if n0 > self.n_written:  # resumed: drop rows written after the checkpoint
@@ -319,14 +504,17 @@ class RunFile:
                 pb[start:] = np.concatenate([np.asarray(x, np.int64) for x in pruned[n0:]])
         self.n_written = len(rows)
 
-    def flush(self, rows, pruned, runner):
-        """Append the new rows and pending snapshots, write the checkpoint, atomically."""
+    def _checkpoint_edit(self, rows, pruned, runner):
         import json
 
         def edit(f):
+            # the stop conditions may have changed on resume: the file says what ran
+            f.attrs.update({k: ("" if v is None else v)
+                            for k, v in self.params.to_dict().items()})
+            f.attrs["status"] = "running"
             self._append_rows(f, rows, pruned)
             s = f["snapshots"]
-            if getattr(self, "_snap_trim", False):  # resumed: drop later snapshots
+            if self._snap_trim:  # resumed: drop later snapshots
                 keep = int(np.sum(s["event"][()] <= runner.event))
                 for k in ("event", "positions", "active"):
                     s[k].resize(keep, axis=0)
@@ -343,21 +531,42 @@ class RunFile:
             ck = f.create_group("checkpoint")
             ck["positions"] = runner.net.x
             ck["active"] = runner.net.active
-            ck.attrs.update(t=runner.t, event=runner.event, n_rows=len(rows),
+            ck.attrs.update(t=runner.t, log_t=runner.log_t, event=runner.event,
+                            n_rows=len(rows),
                             rng_state=json.dumps(runner.rng.bit_generator.state))
 
-        self._commit(edit)
+        return edit
+
+    def start(self, net0, rows, pruned, runner):
+        """Create the file: the initial network and the event-0 checkpoint, in one write."""
+        self._commit(self._checkpoint_edit(rows, pruned, runner), fresh_network=net0)
         runner.snapshots.clear()
 
-    def fail(self, rows, pruned, message):
-        """Record the rows computed so far and the failure; the checkpoint stays as it was."""
+    def flush(self, rows, pruned, runner):
+        """Append the new rows and pending snapshots, write the checkpoint, atomically."""
+        self._commit(self._checkpoint_edit(rows, pruned, runner))
+        runner.snapshots.clear()
+
+    def _keep_rows(self, rows, pruned, status):
+        """Record the rows computed so far with ``status``; the checkpoint (the resume
+        point) stays as it was, and the rows past it are recomputed by a resume."""
         def edit(f):
             keep = self.n_written
             self._append_rows(f, rows, pruned)
-            self.n_written = keep  # rows past the checkpoint are redone on resume
-            f.attrs["status"] = f"failed: {message}"
+            self.n_written = keep
+            f.attrs["status"] = status
 
         self._commit(edit)
+
+    def fail(self, rows, pruned, message):
+        """Record the rows computed so far and the failure; the checkpoint stays as it was."""
+        self._keep_rows(rows, pruned, f"failed: {message}")
+
+    def interrupt(self, rows, pruned, message):
+        """Record the rows computed so far after a signal; the checkpoint stays as it was
+        (a checkpoint at this event could not be resumed bit for bit: the solver state
+        it would need is not stored)."""
+        self._keep_rows(rows, pruned, f"interrupted: {message}")
 
     def finish(self, stop_reason):
         def edit(f):
@@ -368,11 +577,14 @@ class RunFile:
 
 
 def read_run(path) -> dict:
-    """Read a severing run: ``{'params', 'events', 'pruned', 'status', 'stop_reason'}``."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != RUN_FORMAT:
-            raise ValueError(f"{path!r} is not a quasistatic severing run")
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    """Read a severing run: ``{'params', 'events', 'pruned', 'n_checkpointed', 'status',
+    'stop_reason'}``; ``events`` is a structured array of
+    :data:`quasistatic.records.RECORD_DTYPE` (files of format_version 1 lack the ``log_t``
+    and ``log_dt`` columns)."""
+    with open_h5(path, "path") as f:
+        if _plain(f.attrs.get("format")) != RUN_FORMAT:
+            raise ValueError(f"path: {os.fspath(path)!r} is not a quasistatic severing run")
+        attrs = {k: _plain(v) for k, v in f.attrs.items()}
         n = int(f["checkpoint"].attrs["n_rows"]) if "checkpoint" in f else f["events"].shape[0]
         ev = f["events"][()]
         offs = f["pruned_offsets"][()]
@@ -388,9 +600,9 @@ SHEAR_FORMAT = "quasistatic.shear"
 def write_shear(path, result, options: dict) -> None:
     """Write an incremental-shear result: attrs (network parameters, options), ``records``
     (:data:`quasistatic.shear.SHEAR_DTYPE`), ``network/`` (at the last strain)."""
-    _check_writable(path)
+    check_output_path(path, "out")
     net = result.network
-    tmp = f"{path}.tmp"
+    tmp = tmp_name(path)
     attrs = {**options, **dict(format=SHEAR_FORMAT, format_version=1,
                                package_version=__version__, W=net.lattice.W, z=net.z,
                                kappa=net.kappa, mu=net.mu, n_refined=result.n_refined)}
@@ -406,7 +618,7 @@ def write_shear(path, result, options: dict) -> None:
 
 
 def read_shear(path) -> dict:
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != SHEAR_FORMAT:
-            raise ValueError(f"{path!r} is not a quasistatic shear run")
+    with open_h5(path, "path") as f:
+        if _plain(f.attrs.get("format")) != SHEAR_FORMAT:
+            raise ValueError(f"path: {os.fspath(path)!r} is not a quasistatic shear run")
         return dict(params=dict(f.attrs), records=f["records"][()])

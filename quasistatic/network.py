@@ -30,22 +30,53 @@ def connectivity(bonds: np.ndarray, active: np.ndarray) -> float:
     return 2.0 * len(b) / len(np.unique(b))
 
 
+#: largest lattice width accepted: N = W^2 nodes, and W = 256 already needs about 1 GB
+W_MAX = 2048
+#: largest |gamma| accepted: positions reach ~gamma*W, and float64 must still resolve ftol
+GAMMA_MAX = 100.0
+SEED_MAX = 2**63 - 1  # seeds are stored as int64 HDF5 attributes
+
+
+def check_real(name: str, v) -> float:
+    """``v`` as a float if it is a real number (not bool, not str); TypeError naming it."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(v).__name__} {v!r}")
+    return float(v)
+
+
+def check_seed(seed) -> None:
+    """An integer seed must lie in [0, 2**63 - 1]; None or a numpy seed object pass."""
+    if isinstance(seed, (bool, float, str, np.floating)):
+        raise TypeError(f"seed must be an integer in [0, {SEED_MAX}], got "
+                        f"{type(seed).__name__} {seed!r}")
+    if isinstance(seed, (int, np.integer)) and not 0 <= int(seed) <= SEED_MAX:
+        raise ValueError(f"seed must be an integer in [0, {SEED_MAX}], got seed={int(seed)}")
+
+
 def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None):
-    """Validate physical parameters before any work; raise ValueError naming the parameter."""
+    """Validate physical parameters before any work; raise ValueError naming the parameter
+    (TypeError when it is not a number at all)."""
     if W is not None:
+        if isinstance(W, (int, np.integer)) and not isinstance(W, bool) and int(W) > W_MAX:
+            raise ValueError(f"W must be an even integer in [4, {W_MAX}], got W={int(W)}")
         check_width(W)
     if z is not None:
+        z = check_real("z", z)
         if not np.isfinite(z) or not (0.0 < z <= 6.0):
             raise ValueError(f"z must lie in (0, 6], got z={z}")
     if mu is not None:
+        mu = check_real("mu", mu)
         if not np.isfinite(mu) or mu <= 0:
             raise ValueError(f"mu must be a finite number > 0, got mu={mu}")
     if kappa is not None:
+        kappa = check_real("kappa", kappa)
         if not np.isfinite(kappa) or kappa < 0:
             raise ValueError(f"kappa must be a finite number >= 0, got kappa={kappa}")
     if gamma is not None:
-        if not np.isfinite(gamma):
-            raise ValueError(f"gamma must be a finite number, got gamma={gamma}")
+        gamma = check_real("gamma", gamma)
+        if not np.isfinite(gamma) or abs(gamma) > GAMMA_MAX:
+            raise ValueError(f"gamma must be a finite number in [-{GAMMA_MAX:g}, "
+                             f"{GAMMA_MAX:g}], got gamma={gamma}")
 
 
 @dataclass
@@ -187,6 +218,7 @@ def make_network(W: int, z: float, *, kappa: float = 0.0, mu: float = 1.0,
     The achieved connectivity is ``net.z``; ``net.info`` records the target and counts.
     """
     check_params(W=W, z=z, mu=mu, kappa=kappa, gamma=gamma)
+    check_seed(seed)
     rng = np.random.default_rng(seed) if rng is None else rng
     lat = triangular_lattice(W)
     active = np.ones(lat.n_bonds, dtype=bool)

@@ -9,7 +9,8 @@ with ``tau_b = mu (l_b - l0_b)/l0_b`` at the relaxed state.  Rates are handled a
 (``log alpha_b = log alpha0 + c*max(tau_b, 0)``) and normalised by their maximum before any
 ``exp``, so ``|c*tau|`` of thousands neither overflows nor underflows.  Time is in units of
 ``1/alpha0``.  Each event: draw ``r1, r2`` (in that order, from the run's one Generator),
-``dt = -ln(r1)/alpha_total``, pick the bond where ``r2*alpha_total`` falls in the cumulative
+``dt = -ln(r1)/alpha_total`` (kept as ``log dt`` too, and ``t`` as ``log t``: at huge
+``c*tau`` the rates pass 1e308 and ``dt`` underflows to 0, while its logarithm stays exact), pick the bond where ``r2*alpha_total`` falls in the cumulative
 propensities, remove it with its triplets, prune what no longer carries stress, relax
 warm-started from the previous positions (re-using the solver state), record.
 
@@ -21,13 +22,17 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .network import Network, check_params, make_network
+from .network import Network, check_params, check_real, check_seed, make_network
+from .records import MECHANICS, RECORD_DTYPE, RECORD_FIELDS, records_to_array  # noqa: F401
 from .stress import observables
 
 
@@ -39,12 +44,12 @@ def log_rates(tau: np.ndarray, c: float, alpha0: float = 1.0) -> np.ndarray:
     return math.log(alpha0) + c * np.maximum(tau, 0.0)
 
 
-def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, float, float]:
-    """One exact Gillespie draw from log-propensities ``logr`` (M,).
+def gillespie_draw(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, float, float]:
+    """One exact Gillespie draw from log-propensities ``logr`` (M,), all in log space.
 
-    Returns ``(index, dt, log_alpha_total)``.  ``r1`` then ``r2`` are drawn from ``rng``;
-    ``dt = -ln(r1)/alpha_total`` is evaluated in log space; it underflows to 0 when
-    ``alpha_total > ~1e308`` and is ``inf`` only when ``alpha_total < ~1e-308``.
+    Returns ``(index, log_dt, log_alpha_total)``; ``log_dt = ln(-ln r1) - log_alpha_total``
+    is exact whatever the total rate (``-inf`` only when ``r1 == 1``).  ``r1`` then ``r2``
+    are drawn from ``rng``.
     """
     r1 = 1.0 - rng.random()  # in (0, 1]: -ln(r1) is finite
     r2 = rng.random()
@@ -57,29 +62,62 @@ def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, flo
     k = int(np.searchsorted(cum, r2 * total, side="right"))
     k = min(k, len(w) - 1)
     e = -math.log(r1)
-    # under a huge total rate dt underflows to an exact 0, which is what it is physically
+    log_dt = math.log(e) - log_total if e > 0 else -math.inf
+    return k, log_dt, log_total
+
+
+def _exp(v: float) -> float:
     with np.errstate(over="ignore", under="ignore"):
-        dt = float(np.exp(math.log(e) - log_total)) if e > 0 else 0.0
-    return k, dt, log_total
+        return float(np.exp(v))
+
+
+def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, float, float]:
+    """One exact Gillespie draw from log-propensities ``logr`` (M,).
+
+    Returns ``(index, dt, log_alpha_total)``, the same draw as :func:`gillespie_draw` with
+    ``dt = exp(log_dt)``: it underflows to 0 when ``alpha_total > ~1e308`` and is ``inf``
+    only when ``alpha_total < ~1e-308`` (the driver keeps ``log_dt`` as well).
+    """
+    k, log_dt, log_total = gillespie_draw(logr, rng)
+    return k, _exp(log_dt), log_total
 
 
 # ---------------------------------------------------------------------------------------
 # parameters
 # ---------------------------------------------------------------------------------------
+#: alpha0 only sets the unit of time; outside this range t or the rates leave float64
+ALPHA0_RANGE = (1e-100, 1e100)
+INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
+              "checkpoint_every")
+STR_FIELDS = ("method", "preconditioner", "on_fail")
+
+
+def _integer(name: str, v, lo: int, hi: int | None = None) -> int:
+    """``v`` as an int in [lo, hi]: an integer, or a float with an integral value."""
+    rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be an integer {rng}, got {type(v).__name__} {v!r}")
+    if not (math.isfinite(v) and int(v) == v) or v < lo or (hi is not None and v > hi):
+        raise ValueError(f"{name} must be an integer {rng}, got {name}={v}")
+    return int(v)
+
+
 @dataclass
 class SeverParams:
     """All parameters of a severing run (stored as HDF5 attributes).
 
-    Network: ``W`` (even >= 4), ``z0`` starting connectivity in (0, 6] (must lie above the
-    ``z_c(gamma)`` of interest), ``gamma``, ``kappa`` (units mu*l0^2), ``mu``, ``seed``.
-    Kinetics: ``c`` feedback (1/mu), ``alpha0`` > 0 bare rate.
+    Network: ``W`` (even, in [4, 2048]), ``z0`` starting connectivity in (0, 6] (must lie
+    above the ``z_c(gamma)`` of interest), ``gamma`` (|gamma| <= 100), ``kappa`` (units
+    mu*l0^2), ``mu``, ``seed`` (integer in [0, 2**63 - 1]).
+    Kinetics: ``c`` feedback (1/mu), ``alpha0`` in [1e-100, 1e100] bare rate.
     Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when sigma_xy falls
     below it; checked at relaxed records), or nothing left that spans the box.
     Records (only used when ``c == 0``; otherwise every event is relaxed and recorded):
     ``record_every`` events and/or ``record_dz`` drop in z, whichever comes first.
     Solver: ``ftol`` (max |force|), ``method``, ``preconditioner``; ``on_fail`` is
     ``"raise"`` (stop with an error) or ``"flag"`` (record ``converged = 0`` and go on).
-    Output: ``snapshot_every`` events (0 = none), ``checkpoint_every`` events.
+    Output: ``snapshot_every`` events (0 = none), ``checkpoint_every`` events (also the
+    events at which the solver starts afresh, with or without a file).
     """
 
     W: int = 32
@@ -104,25 +142,48 @@ class SeverParams:
     checkpoint_every: int = 25
 
     def validate(self) -> "SeverParams":
-        check_params(W=self.W, z=self.z0, mu=self.mu, kappa=self.kappa, gamma=self.gamma)
-        if not (math.isfinite(self.alpha0) and self.alpha0 > 0):
-            raise ValueError(f"alpha0 must be a finite number > 0, got alpha0={self.alpha0}")
+        """Check every field (TypeError for a wrong type, ValueError for a value out of
+        range, each naming the field and its allowed range) and normalise the types."""
+        for name in ("z0", "gamma", "kappa", "mu", "c", "alpha0", "z_min", "t_max",
+                     "sigma_min", "record_dz", "ftol"):
+            setattr(self, name, check_real(name, getattr(self, name)))
+        for name in STR_FIELDS:
+            v = getattr(self, name)
+            if not isinstance(v, str):
+                raise TypeError(f"{name} must be a string, got {type(v).__name__} {v!r}")
+        self.W = _integer("W", self.W, 4)
+        check_params(W=self.W, mu=self.mu, kappa=self.kappa, gamma=self.gamma)
+        if not (math.isfinite(self.z0) and 0 < self.z0 <= 6):
+            raise ValueError(f"z0 must lie in (0, 6], got z0={self.z0}")
+        check_seed(self.seed)
+        self.seed = _integer("seed", self.seed, 0, 2**63 - 1)
+        lo, hi = ALPHA0_RANGE
+        if not (lo <= self.alpha0 <= hi):
+            raise ValueError(f"alpha0 must be a finite number in [{lo:g}, {hi:g}] (it sets "
+                             f"the unit of time), got alpha0={self.alpha0}")
         if not math.isfinite(self.c):
             raise ValueError(f"c must be a finite number, got c={self.c}")
         if not (0 <= self.z_min < self.z0):
             raise ValueError(f"z_min must lie in [0, z0={self.z0}), got z_min={self.z_min}")
         if not (self.t_max > 0):
-            raise ValueError(f"t_max must be > 0, got t_max={self.t_max}")
-        for name in ("max_events", "record_every", "snapshot_every", "checkpoint_every"):
-            v = getattr(self, name)
-            if int(v) != v or v < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {name}={v}")
-        if self.checkpoint_every < 1:
-            raise ValueError(f"checkpoint_every must be an integer >= 1, got {self.checkpoint_every}")
+            raise ValueError(f"t_max must be > 0 (inf: no limit), got t_max={self.t_max}")
+        if math.isnan(self.sigma_min):
+            raise ValueError("sigma_min must be a number or -inf (no limit), got sigma_min=nan")
+        for name in ("max_events", "record_every", "snapshot_every"):
+            setattr(self, name, _integer(name, getattr(self, name), 0))
+        self.checkpoint_every = _integer("checkpoint_every", self.checkpoint_every, 1)
         if not (self.record_dz >= 0 and math.isfinite(self.record_dz)):
             raise ValueError(f"record_dz must be a finite number >= 0, got {self.record_dz}")
-        if not (self.ftol > 0):
-            raise ValueError(f"ftol must be > 0, got ftol={self.ftol}")
+        from .solvers.relax import METHODS, PRECONDITIONERS
+
+        if not (math.isfinite(self.ftol) and self.ftol > 0):
+            raise ValueError(f"ftol must be a finite number > 0, got ftol={self.ftol}")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, "
+                             f"got method={self.method!r}")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"preconditioner must be one of {', '.join(PRECONDITIONERS)}, "
+                             f"got preconditioner={self.preconditioner!r}")
         if self.on_fail not in ("raise", "flag"):
             raise ValueError(f"on_fail must be 'raise' or 'flag', got {self.on_fail!r}")
         return self
@@ -145,32 +206,23 @@ class RelaxationError(RuntimeError):
     """A relaxation did not converge and ``on_fail='raise'``."""
 
 
-# ---------------------------------------------------------------------------------------
-# records
-# ---------------------------------------------------------------------------------------
-RECORD_FIELDS = [
-    ("event", "i8"), ("t", "f8"), ("dt", "f8"), ("log_alpha_total", "f8"), ("z", "f8"),
-    ("n_bonds", "i8"), ("n_nodes", "i8"), ("severed", "i8"), ("tau_severed", "f8"), ("n_pruned", "i8"),
-    ("relaxed", "i1"), ("converged", "i1"),
-    ("sigma_xx", "f8"), ("sigma_xy", "f8"), ("sigma_yx", "f8"), ("sigma_yy", "f8"),
-    ("H_stretch", "f8"), ("H_bend", "f8"), ("H_total", "f8"), ("bend_fraction", "f8"),
-    ("nonaffinity", "f8"), ("fmax", "f8"), ("solver", "S16"), ("nit", "i8"),
-    ("cg_iters", "i8"), ("relax_time", "f8"), ("prune_time", "f8"),
-]
-RECORD_DTYPE = np.dtype(RECORD_FIELDS)
-MECHANICS = ["sigma_xx", "sigma_xy", "sigma_yx", "sigma_yy", "H_stretch", "H_bend",
-             "H_total", "bend_fraction", "nonaffinity", "fmax"]
+class RunInterrupted(KeyboardInterrupt):
+    """:func:`sever` stopped by SIGINT or SIGTERM at an event boundary, its rows saved.
 
+    A :class:`KeyboardInterrupt`, so code that handles Ctrl-C handles it.  Attributes:
+    ``signal`` (name), ``signum``, ``event`` (the last event done), ``path`` (the file),
+    ``resume_event`` (the checkpoint a resume continues from; the rows after it are in the
+    file and are recomputed, bit for bit, by the resume), ``n_rows`` (rows in the file).
+    """
 
-def records_to_array(rows: list[dict]) -> np.ndarray:
-    out = np.zeros(len(rows), dtype=RECORD_DTYPE)
-    for name in RECORD_DTYPE.names:
-        if name == "solver":
-            out[name] = [str(r.get(name, "")).encode()[:16] for r in rows]
-        else:
-            out[name] = [r.get(name, np.nan if RECORD_DTYPE[name].kind == "f" else 0)
-                         for r in rows]
-    return out
+    def __init__(self, signum, event, path, resume_event, n_rows):
+        self.signum = int(signum)
+        self.signal = signal.Signals(signum).name
+        self.event, self.path = int(event), path
+        self.resume_event, self.n_rows = int(resume_event), int(n_rows)
+        super().__init__(f"interrupted by {self.signal} after event {self.event}; {path!r} "
+                         f"holds rows 0-{self.n_rows - 1}, resume point event "
+                         f"{self.resume_event}")
 
 
 @dataclass
@@ -203,7 +255,7 @@ class _Runner:
     """State of one run between events (kept small: it is what a checkpoint stores)."""
 
     def __init__(self, p: SeverParams, net: Network, rng: np.random.Generator,
-                 t=0.0, event=0):
+                 t=0.0, event=0, log_t=-math.inf):
         from .solvers import relax  # late import: the solver module is heavy
 
         self._relax = relax
@@ -211,6 +263,7 @@ class _Runner:
         self.net = net
         self.rng = rng
         self.t = float(t)
+        self.log_t = float(log_t)  # ln t, exact where t underflows (huge c*tau)
         self.event = int(event)
         self.solver_state = None
         self.model = None
@@ -260,8 +313,21 @@ class _Runner:
 
     def topology_row(self) -> dict:
         net = self.net
-        return dict(event=self.event, t=self.t, z=net.z, n_bonds=net.n_bonds,
-                    n_nodes=net.n_nodes, relaxed=0, converged=0)
+        return dict(event=self.event, t=self.t, log_t=self.log_t, z=net.z,
+                    n_bonds=net.n_bonds, n_nodes=net.n_nodes, relaxed=0, converged=0)
+
+    def restart_point(self) -> None:
+        """Forget everything a checkpoint does not store.
+
+        Called at every checkpoint event of a run (whether or not it writes a file) and
+        when a run resumes from one, so the two continue from the identical state: the
+        solver starts afresh, and the rates' tensions are recomputed from the positions
+        (the relaxed state, which the checkpoint stores exactly).
+        """
+        self.solver_state = None
+        if self.p.force_dependent and self.net.n_bonds > 0:
+            self.model = self.net.model()
+            self.tau = self.model.tensions(self.net.x.ravel())
 
 
 def _stop_reason(p: SeverParams, r: _Runner, last: dict) -> str | None:
@@ -278,6 +344,70 @@ def _stop_reason(p: SeverParams, r: _Runner, last: dict) -> str | None:
     return None
 
 
+def resume_params(out, given: dict | None = None) -> SeverParams:
+    """The parameters of the run stored in ``out``, with ``given`` (field -> value) applied.
+
+    Fields that define the run (:data:`quasistatic.io.RESUME_KEYS`) must agree with the
+    stored ones or are refused by name; the others (stop conditions, ``on_fail``) replace
+    the stored values.  Raises ValueError/TypeError before any work.
+    """
+    from .io import RESUME_KEYS, read_run_params
+
+    given = dict(given or {})
+    names = {f.name for f in dataclasses.fields(SeverParams)}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise TypeError(f"sever: unknown parameter(s) {', '.join(unknown)}")
+    stored = read_run_params(out, "resume")
+    missing = [k for k in names if k not in stored]
+    if missing:
+        raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
+    p = SeverParams.from_dict(stored)
+    wanted = dataclasses.replace(p, **given).validate()  # types and ranges first
+    for k in RESUME_KEYS:
+        if k in given and getattr(wanted, k) != getattr(p, k):
+            raise ValueError(f"resume: parameter {k} differs from the stored run "
+                             f"({getattr(wanted, k)!r} given, {getattr(p, k)!r} stored); "
+                             f"leave it out to continue the stored run")
+    return wanted
+
+
+@contextmanager
+def _graceful_signals(enabled: bool):
+    """While the run goes on, SIGINT and SIGTERM only set a flag (``box['signum']``); the
+    driver finishes the current event, saves and raises :class:`RunInterrupted`.  A second
+    signal acts at once (KeyboardInterrupt, or the default SIGTERM action).  Only in the
+    main thread (Python delivers signals there); the old handlers are restored after."""
+    box = {"signum": None}
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield box
+        return
+    sigs = [signal.SIGINT, signal.SIGTERM]
+    old = {s: signal.getsignal(s) for s in sigs}
+
+    def handler(signum, frame):
+        if box["signum"] is not None:  # the second one: stop now
+            prev = old[signum]
+            signal.signal(signum, prev if prev is not None else signal.SIG_DFL)
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.raise_signal(signum)
+            return
+        box["signum"] = signum
+        # os.write, not print: a handler may run in the middle of another write to stderr
+        os.write(2, (f"\nquasistatic: {signal.Signals(signum).name} received: finishing "
+                     f"the current event and saving (send it again to stop at once)\n"
+                     ).encode())
+
+    for s in sigs:
+        signal.signal(s, handler)
+    try:
+        yield box
+    finally:
+        for s in sigs:
+            signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
+
+
 def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
           callback=None, progress: bool | None = None, **kwargs) -> SeverResult:
     """Run force-dependent stochastic severing at fixed shear.
@@ -287,9 +417,12 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
     params : SeverParams, or give its fields as keyword arguments
         (``sever(W=32, z0=3.6, gamma=0.2, kappa=1e-5, c=-50)``).
     out : path of the HDF5 record (optional).  It is written atomically at every
-        checkpoint, so it is readable whenever the run is killed.
-    resume : continue the run stored in ``out`` from its last checkpoint; the parameters
-        must equal the stored ones.
+        checkpoint, so it is readable whenever the run is killed; while the run goes on
+        it holds ``<out>.lock`` and a second writer is refused.
+    resume : continue the run stored in ``out`` from its last checkpoint.  Without
+        ``params`` the stored parameters are used, keyword arguments may change the stop
+        conditions and ``on_fail``, and must equal the stored values for the others; a
+        ``params`` object must equal the stored run in those (:data:`io.RESUME_KEYS`).
     callback : ``callback(row: dict)`` for every recorded row; raising StopIteration ends
         the run cleanly with a final record.
     progress : show a progress bar (default: only when stderr is a terminal).
@@ -297,54 +430,95 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
     Returns
     -------
     SeverResult
-    """
-    from .io import RunFile
 
-    if params is None:
-        params = SeverParams(**kwargs)
-    elif kwargs:
-        params = dataclasses.replace(params, **kwargs)
-    p = params.validate()
+    Raises
+    ------
+    ValueError, TypeError : bad input, before any work (naming the parameter).
+    RelaxationError : a relaxation failed (``on_fail='raise'``); the file keeps its rows.
+    RunInterrupted : SIGINT/SIGTERM (handled only with ``out`` and in the main thread):
+        the current event was finished and the rows written (see the class).
+    """
+    from .io import RunFile, check_output_path
+
+    if params is not None and not isinstance(params, SeverParams):
+        raise TypeError(f"params must be a SeverParams, got {type(params).__name__}")
+    if not isinstance(resume, bool):
+        raise TypeError(f"resume must be True or False, got {resume!r}")
+    if resume and out is None:
+        raise ValueError("resume=True needs out= (the file to resume from)")
+    if resume and params is None:
+        p = resume_params(out, kwargs)
+    else:
+        if params is None:
+            params = SeverParams(**kwargs)
+        elif kwargs:
+            params = dataclasses.replace(params, **kwargs)
+        p = dataclasses.replace(params).validate()  # a copy: the caller's is not changed
+    if out is not None:
+        out = check_output_path(out, "out")
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable, got {type(callback).__name__}")
+
     run_file = None
     if out is not None:
-        run_file = RunFile(out, p, resume=resume)  # validates the path / stored params
-    elif resume:
-        raise ValueError("resume=True needs out= (the file to resume from)")
+        run_file = RunFile(out, p, resume=resume)  # the lock; loads the checkpoint
+    try:
+        with _graceful_signals(out is not None) as sig:
+            return _run(p, run_file, out, callback, progress, sig)
+    finally:
+        if run_file is not None:
+            run_file.close()
 
+
+def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
     t_start = time.perf_counter()
     rows: list[dict] = []
     pruned: list = []
+    resume_event = 0  # the event of the last checkpoint on disk
+
+    def interrupted():
+        if sig["signum"] is None:
+            return
+        if run_file is not None:
+            run_file.interrupt(rows, pruned, f"{signal.Signals(sig['signum']).name} after "
+                                             f"event {r.event}")
+        raise RunInterrupted(sig["signum"], r.event, out, resume_event, len(rows))
+
     if run_file is not None and run_file.checkpoint is not None:
         ck = run_file.checkpoint
         net, rng = ck["network"], ck["rng"]
-        r = _Runner(p, net, rng, t=ck["t"], event=ck["event"])
+        r = _Runner(p, net, rng, t=ck["t"], event=ck["event"], log_t=ck["log_t"])
         rows, pruned = run_file.rows, run_file.pruned
         last = rows[-1] if rows else {}
-        if p.force_dependent:
-            # the checkpoint holds the relaxed positions: their tensions are the rates' input
-            # (no relaxation here, so the solver starts afresh at the next event, as the
-            # uninterrupted run does after writing this checkpoint)
-            r.model = net.model()
-            r.tau = r.model.tensions(net.x.ravel())
+        resume_event = r.event
+        r.restart_point()
     else:
         ss = np.random.SeedSequence(p.seed)
         net_ss, ev_ss = ss.spawn(2)
         net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu, gamma=p.gamma,
                            rng=np.random.default_rng(net_ss))
+        if net.n_bonds == 0:
+            raise ValueError(f"z0={p.z0} leaves no bond after pruning (W={p.W}, seed={p.seed}):"
+                             f" every node of a pruned network has >= 2 bonds, so z0 must be"
+                             f" well above 2")
         r = _Runner(p, net, np.random.default_rng(ev_ss))
+        net0 = net.copy()
         row = r.topology_row()
-        row.update(severed=-1, n_pruned=0, dt=0.0, log_alpha_total=np.nan)
+        row.update(severed=-1, n_pruned=0, dt=0.0, log_dt=-math.inf,
+                   log_alpha_total=np.nan)
         row.update(r.relax(cold=True))
         rows.append(row)
         pruned.append(np.zeros(0, np.int64))
+        if p.snapshot_every:
+            r.snapshots.append((0, net.x.copy(), net.active.copy()))
         if run_file is not None:
-            if p.snapshot_every:
-                r.snapshots.append((0, net.x.copy(), net.active.copy()))
-            run_file.write_initial(net)
             t0 = time.perf_counter()
-            run_file.flush(rows, pruned, r)
+            run_file.start(net0, rows, pruned, r)
             r.timings["io"] += time.perf_counter() - t0
+        r.snapshots.clear()
+        r.restart_point()  # event 0 is a checkpoint: continue as a resumed run would
         last = row
+        interrupted()
 
     bar = _progress(p, r, progress)
     # z of the last relaxed record: the c = 0 record schedule continues from it on resume
@@ -359,17 +533,19 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
                 logr = log_rates(r.tau, p.c, p.alpha0)
             else:
                 logr = np.full(len(act), math.log(p.alpha0))
-            k, dt, log_total = gillespie_step(logr, r.rng)
+            k, log_dt, log_total = gillespie_draw(logr, r.rng)
+            dt = _exp(log_dt)
             b = int(act[k])
             tau_b = float(r.tau[k]) if p.force_dependent else np.nan
             r.t += dt
+            r.log_t = float(np.logaddexp(r.log_t, log_dt))
             r.event += 1
             r.timings["bookkeeping"] += time.perf_counter() - tb
             t0 = time.perf_counter()
             gone, _ = r.net.remove_bonds([b])
             r.timings["prune"] += (tp := time.perf_counter() - t0)
             row = r.topology_row()
-            row.update(severed=b, tau_severed=tau_b, n_pruned=len(gone), dt=dt,
+            row.update(severed=b, tau_severed=tau_b, n_pruned=len(gone), dt=dt, log_dt=log_dt,
                        log_alpha_total=log_total, prune_time=tp)
             stop = _stop_reason(p, r, row)
             # with c = 0 nothing between records needs the mechanics
@@ -407,12 +583,17 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
                 bar.update(1)
                 bar.set_postfix(z=f"{row['z']:.3f}", sigma=f"{row.get('sigma_xy', np.nan):.3g}",
                                 refresh=False)
-            if run_file is not None and (r.event % p.checkpoint_every == 0 or stop):
-                t0 = time.perf_counter()
-                run_file.flush(rows, pruned, r)
-                r.timings["io"] += time.perf_counter() - t0
-                # start the solver afresh after a checkpoint, as a resumed run does
-                r.solver_state = None
+            if r.event % p.checkpoint_every == 0 or stop:
+                if run_file is not None:
+                    t0 = time.perf_counter()
+                    run_file.flush(rows, pruned, r)
+                    r.timings["io"] += time.perf_counter() - t0
+                    resume_event = r.event
+                r.snapshots.clear()
+                # the same path with or without a file, and for a run resumed from here
+                r.restart_point()
+            if stop is None:
+                interrupted()
     finally:
         if bar is not None:
             bar.close()

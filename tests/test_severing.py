@@ -222,8 +222,10 @@ def test_continuing_a_finished_run_with_a_later_stop(tmp_path):
     relaxed, so with c = 0 the continuation warm-starts from there (documented)."""
     part = tmp_path / "part.h5"
     sever(**SMALL, c=0.0, record_dz=0.05, out=part, checkpoint_every=5, max_events=12)
-    res = sever(**SMALL, c=0.0, record_dz=0.05, out=part, checkpoint_every=5, resume=True)
+    # with resume=True the stored parameters apply unless given: lift max_events
+    res = sever(out=part, resume=True, max_events=10**9)
     assert res.stop_reason.startswith(("z <= z_min", "nothing left"))
+    assert read_run(part)["params"]["max_events"] == 10**9  # the file says what ran
     assert np.all(np.diff(res.records["event"]) == 1)
 
 
