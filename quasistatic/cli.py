@@ -6,15 +6,27 @@
     quasistatic plot    run.h5 [--out DIR]
     quasistatic info    FILE.h5
 
-Every subcommand has ``--help``.
+Every subcommand has ``--help``.  Exit codes (docs/usage.md): 0 success, 1 relaxation not
+converged (``relax``), 2 bad input (refused before any work, nothing written), 3 a relaxation
+failed during a run, 4 an I/O error during the work, 130 stopped by SIGINT (Ctrl-C), 143 by
+SIGTERM (the current event was finished and the rows saved; the message says how to continue).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import shlex
 import sys
 
 import numpy as np
+
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 2, 3, 4
+#: SeverParams fields that `quasistatic sever` sets from flags of the same name
+SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
+                "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",
+                "checkpoint_every", "ftol", "method", "preconditioner", "on_fail")
 
 
 def _network_args(p: argparse.ArgumentParser, *, W=16, z=3.6, gamma=0.1, kappa=1e-5):
@@ -30,14 +42,45 @@ def _network_args(p: argparse.ArgumentParser, *, W=16, z=3.6, gamma=0.1, kappa=1
     p.add_argument("--load", metavar="NET.h5", help="read the network from a file instead")
 
 
+def _check_network_args(args):
+    """The network flags (or --load) before any work."""
+    from .network import check_params, check_seed
+
+    if args.load:
+        from .io import open_h5
+
+        open_h5(args.load, "load").close()  # exists, is HDF5: read after the other checks
+    else:
+        check_params(W=args.W, z=args.z, mu=args.mu, kappa=args.kappa, gamma=args.gamma)
+        check_seed(args.seed)
+
+
+def _check_solver_args(args):
+    from .solvers.relax import _validate
+
+    _validate(args.ftol, args.method, args.preconditioner, None)
+
+
 def _get_network(args):
     from .io import load_network
     from .network import make_network
 
     if args.load:
         return load_network(args.load)
-    return make_network(args.W, args.z, kappa=args.kappa, mu=args.mu, gamma=args.gamma,
-                        seed=args.seed)
+    net = make_network(args.W, args.z, kappa=args.kappa, mu=args.mu, gamma=args.gamma,
+                       seed=args.seed)
+    if net.n_bonds == 0:
+        raise ValueError(f"z={args.z:g} leaves no bond after pruning (W={args.W}, seed="
+                         f"{args.seed}): every node of a pruned network has >= 2 bonds, so "
+                         f"z must be well above 2")
+    return net
+
+
+def _finite_or_none(v):
+    """JSON has no NaN/inf: write them as null."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 def cmd_relax(args) -> int:
@@ -45,6 +88,14 @@ def cmd_relax(args) -> int:
     from .solvers import relax
     from .stress import observables
 
+    from .io import check_output_path
+
+    _check_network_args(args)
+    _check_solver_args(args)
+    if args.json:
+        check_output_path(args.json, "json")
+    if args.save:
+        check_output_path(args.save, "save")
     net = _get_network(args)
     m = net.model()
     res = relax(m, net.x.ravel(), ftol=args.ftol, method=args.method,
@@ -54,7 +105,8 @@ def cmd_relax(args) -> int:
     obs.update(success=bool(res.success), message=str(res.message), nit=int(res.nit),
                method=str(res.method_used), wall_time=float(res.time.get("total", np.nan)),
                W=net.lattice.W, kappa=net.kappa, mu=net.mu)
-    text = json.dumps(obs, indent=2)
+    obs = {k: _finite_or_none(v.item() if hasattr(v, "item") else v) for k, v in obs.items()}
+    text = json.dumps(obs, indent=2, allow_nan=False)
     print(text)
     if args.json:
         with open(args.json, "w") as f:
@@ -65,8 +117,16 @@ def cmd_relax(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .io import export_lammps, save_network
+    from .io import check_output_path, export_lammps, save_network
 
+    _check_network_args(args)
+    if args.lammps:
+        check_output_path(f"{args.lammps}.data", "lammps")
+    if args.h5:
+        check_output_path(args.h5, "h5")
+    if not (args.lammps or args.h5):
+        print("nothing to export: give --lammps PREFIX and/or --h5 FILE", file=sys.stderr)
+        return 2
     net = _get_network(args)
     if args.lammps:
         data, inp = export_lammps(net, args.lammps)
@@ -80,25 +140,51 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _check_figs(args):
+    """The figure directory (--figs, default <out>_figs) must be a directory or absent."""
+    if args.no_plot:
+        return
+    figs = args.figs or os.path.splitext(args.out)[0] + "_figs"
+    if os.path.exists(figs) and not os.path.isdir(figs):
+        raise ValueError(f"figs: {figs!r} exists and is not a directory")
+    if os.path.isdir(figs) and not os.access(figs, os.W_OK):
+        raise ValueError(f"figs: directory {figs!r} is not writable")
+
+
 def cmd_sever(args) -> int:
+    from .io import check_output_path
     from .plots import plot_run_file
-    from .severing import SeverParams, sever
+    from .severing import SeverParams, resume_params, sever
 
-    p = SeverParams(W=args.W, z0=args.z0, gamma=args.gamma, kappa=args.kappa, mu=args.mu,
-                    c=args.c, alpha0=args.alpha0, seed=args.seed, z_min=args.z_min,
-                    t_max=args.t_max, max_events=args.max_events, sigma_min=args.sigma_min,
-                    record_every=args.record_every,
-                    record_dz=(args.record_dz if args.record_dz is not None
-                               else (args.z0 - args.z_min) / 100 if args.c == 0 else 0.0),
-                    ftol=args.ftol, method=args.method, preconditioner=args.preconditioner,
-                    on_fail=args.on_fail, snapshot_every=args.snapshot_every,
-                    checkpoint_every=args.checkpoint_every).validate()
-    import os
-
-    if os.path.exists(args.out) and not (args.resume or args.overwrite):
-        raise ValueError(f"out: {args.out!r} exists; use --resume to continue it or "
-                         f"--overwrite to start afresh")
-    res = sever(p, out=args.out, resume=args.resume, progress=None if not args.quiet else False)
+    given = {k: getattr(args, k) for k in SEVER_FIELDS if k in args.explicit}
+    check_output_path(args.out, "out")
+    _check_figs(args)
+    if args.resume:
+        if args.overwrite:
+            raise ValueError("resume: --resume continues --out, --overwrite replaces it: "
+                             "give one of them")
+        if not os.path.exists(args.out):
+            raise ValueError(f"resume: {args.out!r} does not exist (a run stopped before its "
+                             f"first checkpoint left nothing: start it again without "
+                             f"--resume)")
+        resume_params(args.out, given)  # refused here, before the lock and any work
+    else:
+        d = SeverParams()
+        kw = {k: getattr(args, k, getattr(d, k)) for k in SEVER_FIELDS}
+        if kw["record_dz"] is None:
+            kw["record_dz"] = (args.z0 - args.z_min) / 100 if args.c == 0 else 0.0
+        p = SeverParams(**kw).validate()
+        if os.path.exists(args.out) and not args.overwrite:
+            raise ValueError(f"out: {args.out!r} exists; use --resume to continue it or "
+                             f"--overwrite to start afresh")
+    progress = None if not args.quiet else False
+    try:
+        if args.resume:
+            res = sever(out=args.out, resume=True, progress=progress, **given)
+        else:
+            res = sever(p, out=args.out, progress=progress)
+    except KeyboardInterrupt as exc:
+        return _report_interrupt(args, exc)
     rel = res.relaxed()
     last = rel[-1]
     print(f"{len(res.records) - 1} events, stop: {res.stop_reason}")
@@ -113,12 +199,58 @@ def cmd_sever(args) -> int:
     return 0
 
 
+def _report_interrupt(args, exc) -> int:
+    """What a stopped `sever` kept and how to continue it; the exit code 128 + signal."""
+    from .severing import RunInterrupted
+
+    cont = ["quasistatic", "sever", "-o", args.out, "--resume"]
+    if args.no_plot:
+        cont.append("--no-plot")
+    if args.figs is not None:
+        cont += ["--figs", args.figs]
+    if args.quiet:
+        cont.append("--quiet")
+    cmd = " ".join(shlex.quote(c) for c in cont)
+    if isinstance(exc, RunInterrupted):
+        kept = (f"{exc.path} holds rows 0-{exc.n_rows - 1} (readable now); it resumes from "
+                f"its checkpoint at event {exc.resume_event}")
+        if exc.event > exc.resume_event:
+            kept += (f" and recomputes events {exc.resume_event + 1}-{exc.event}, bit for bit "
+                     f"the same")
+        print(f"quasistatic sever: stopped by {exc.signal} after event {exc.event}; {kept}.\n"
+              f"continue with: {cmd}", file=sys.stderr)
+        return 128 + exc.signum
+    # a second Ctrl-C: stopped at once, the file is as at its last checkpoint
+    print(f"quasistatic sever: stopped at once by a second SIGINT; {args.out} is as at its "
+          f"last checkpoint (if it exists).\ncontinue with: {cmd}", file=sys.stderr)
+    return 130
+
+
 def cmd_shear(args) -> int:
-    from .shear import shear, strain_schedule
+    from .io import WriterLock, check_output_path
+    from .network import check_params
+    from .shear import strain_schedule
+
+    _check_network_args(args)
+    _check_solver_args(args)
+    for name in ("gamma_min", "gamma_max"):
+        try:
+            check_params(gamma=getattr(args, name))
+        except ValueError:
+            raise ValueError(f"{name} must be a finite number in (0, 100], got "
+                             f"{name}={getattr(args, name)}") from None
+    gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
+    check_output_path(args.out, "out")
+    _check_figs(args)
+    with WriterLock(args.out, "out"):  # one writer per file, for the whole protocol
+        return _shear_locked(args, gammas)
+
+
+def _shear_locked(args, gammas) -> int:
+    from .shear import shear
 
     net = _get_network(args)
     net.set_gamma(0.0, affine=True)
-    gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
     res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
                 preconditioner=args.preconditioner, out=args.out)
     print(f"{'gamma':>10} {'sigma_xy':>11} {'K':>11} {'Hb/Ht':>7} {'dGamma':>10}")
@@ -135,9 +267,16 @@ def cmd_shear(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    from .io import open_h5, read_run
     from .plots import plot_run_file
     from .sweep import is_sweep_dir, plot_summary
 
+    if args.out is not None and os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ValueError(f"out: {args.out!r} exists and is not a directory")
+    for path in args.files:  # every file is checked before the first figure is drawn
+        if not is_sweep_dir(path):
+            open_h5(path, "files").close()
+            read_run(path)  # a severing run?
     for path in args.files:
         files = (plot_summary(path, args.out) if is_sweep_dir(path)
                  else plot_run_file(path, args.out, z_c=args.z_c))
@@ -149,7 +288,9 @@ def cmd_plot(args) -> int:
 def cmd_info(args) -> int:
     import h5py
 
-    with h5py.File(args.file, "r") as f:
+    from .io import open_h5
+
+    with open_h5(args.file, "file") as f:
         def show(name, obj):
             if isinstance(obj, h5py.Dataset):
                 print(f"  {name:32s} {obj.dtype} {obj.shape}")
@@ -274,22 +415,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _explicit_options(argv) -> set:
+    """The destinations of the options the user actually typed (not argparse defaults):
+    parse ``argv`` again with every default suppressed."""
+    p = build_parser()
+    stack = [p]
+    while stack:
+        q = stack.pop()
+        for a in q._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                stack.extend(a.choices.values())
+            elif a.dest not in ("help", "version"):
+                a.default = argparse.SUPPRESS
+        q._defaults.clear()
+    return set(vars(p.parse_args(argv)))
+
+
 def main(argv=None) -> int:
     p = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = p.parse_args(argv)
     if not getattr(args, "func", None):
         p.print_help()
         return 2
+    args.explicit = _explicit_options(argv)
     from .severing import RelaxationError
 
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, PermissionError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, PermissionError,
+            IsADirectoryError, NotADirectoryError) as exc:
         print(f"quasistatic {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except RelaxationError as exc:
         print(f"quasistatic {args.command}: relaxation failed: {exc}", file=sys.stderr)
-        return 3
+        return EXIT_RELAX_FAILED
+    except OSError as exc:  # disk full, a file system gone: during the work, not bad input
+        print(f"quasistatic {args.command}: I/O error: {exc}", file=sys.stderr)
+        return EXIT_IO
+    except KeyboardInterrupt:
+        print(f"quasistatic {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

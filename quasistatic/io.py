@@ -163,25 +163,28 @@ class WriterLock:
     held until :meth:`release` (or until the process dies: the kernel drops the lock even
     on SIGKILL; the empty lock file may stay and is reused).
 
-    A second process, or another thread of this one, asking for the same file is refused
-    at once with ValueError naming the holder's pid.  The same thread may nest (a sweep
-    worker holds the lock of its run file while the run takes it again).  The lock cannot
-    sit on ``path`` itself: every checkpoint replaces that file by another inode.
+    A second process, or another thread or another writer of this one, asking for the same
+    file is refused at once with ValueError naming the holder.  Only a lock taken with
+    ``shareable=True`` lets the same thread take it again (a sweep worker holds the lock of
+    its run file while the run, inside, takes it as its writer).  The lock cannot sit on
+    ``path`` itself: every checkpoint replaces that file by another inode.
     """
 
-    def __init__(self, path, what: str = "out"):
+    def __init__(self, path, what: str = "out", *, shareable: bool = False):
         self.path = os.fspath(path)
         self.lock_path = self.path + ".lock"
         self._key = (os.path.realpath(self.lock_path), threading.get_ident())
         with _HELD_GUARD:
-            if self._key in _HELD:
-                _HELD[self._key][1] += 1
+            entry = _HELD.get(self._key)
+            if entry is not None and entry[2]:
+                entry[1] += 1
+                entry[2] = shareable
                 return
-            others = [k for k in _HELD if k[0] == self._key[0]]
-            if others:
-                raise ValueError(f"{what}: {self.path!r} is being written by another thread "
-                                 f"of this process")
-            _HELD[self._key] = [self._acquire(what), 1]
+            if entry is not None or any(k[0] == self._key[0] for k in _HELD):
+                self._key = None
+                raise ValueError(f"{what}: {self.path!r} is already being written by this "
+                                 f"process (pid {os.getpid()})")
+            _HELD[self._key] = [self._acquire(what), 1, shareable]
 
     def _acquire(self, what):
         try:
@@ -217,13 +220,15 @@ class WriterLock:
 
     def release(self) -> None:
         with _HELD_GUARD:
-            entry = _HELD.get(self._key)
+            entry = _HELD.get(self._key) if self._key is not None else None
             if entry is None:
                 return
+            self._key, key = None, self._key
             entry[1] -= 1
             if entry[1] > 0:
+                entry[2] = True  # the outer, shareable holder again
                 return
-            del _HELD[self._key]
+            del _HELD[key]
             fh = entry[0]
             if fh is not None:
                 try:

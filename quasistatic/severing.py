@@ -173,7 +173,7 @@ class SeverParams:
             setattr(self, name, _integer(name, getattr(self, name), 0))
         self.checkpoint_every = _integer("checkpoint_every", self.checkpoint_every, 1)
         if not (self.record_dz >= 0 and math.isfinite(self.record_dz)):
-            raise ValueError(f"record_dz must be a finite number >= 0, got {self.record_dz}")
+            raise ValueError(f"record_dz must be a finite number >= 0, got record_dz={self.record_dz}")
         from .solvers.relax import METHODS, PRECONDITIONERS
 
         if not (math.isfinite(self.ftol) and self.ftol > 0):

@@ -444,8 +444,14 @@ def _mismatch(path, params: dict) -> str | None:
 def _execute(fn: Callable, params: dict, path: str) -> dict:
     """Run one realization in a worker; never raises (a failure is returned, so one bad
     grid point cannot take down the pool)."""
+    from .io import WriterLock
+
     t0 = time.perf_counter()
+    lock = None
     try:
+        # one writer per run file, from the status check to the end of the run (the
+        # protocol's own writer, e.g. the severing RunFile, takes it again inside)
+        lock = WriterLock(path, "run file", shareable=True)
         status = run_status(path)
         if status not in (None, "unreadable"):
             bad = _mismatch(path, params)
@@ -461,6 +467,9 @@ def _execute(fn: Callable, params: dict, path: str) -> dict:
     except Exception as exc:  # noqa: BLE001  (reported with its traceback, not swallowed)
         return dict(outcome="failed", error=f"{type(exc).__name__}: {exc}",
                     traceback=traceback.format_exc(), wall=time.perf_counter() - t0)
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 def _check_workers(workers):
