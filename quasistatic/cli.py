@@ -8,8 +8,9 @@
 
 Every subcommand has ``--help``.  Exit codes (docs/usage.md): 0 success, 1 relaxation not
 converged (``relax``), 2 bad input (refused before any work, nothing written), 3 a relaxation
-failed during a run, 4 an I/O error during the work, 130 stopped by SIGINT (Ctrl-C), 143 by
-SIGTERM (the current event was finished and the rows saved; the message says how to continue).
+failed during a run, 5 an I/O error during the work (``sweep``: 1 some runs failed, 4 some
+left to do), 130 stopped by SIGINT (Ctrl-C), 143 by SIGTERM (the current event was finished
+and the rows saved; the message says how to continue).
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import sys
 
 import numpy as np
 
-EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 2, 3, 4
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 2, 3, 5
 #: SeverParams fields that `quasistatic sever` sets from flags of the same name
 SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
                 "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",

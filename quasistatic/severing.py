@@ -10,9 +10,11 @@ with ``tau_b = mu (l_b - l0_b)/l0_b`` at the relaxed state.  Rates are handled a
 ``exp``, so ``|c*tau|`` of thousands neither overflows nor underflows.  Time is in units of
 ``1/alpha0``.  Each event: draw ``r1, r2`` (in that order, from the run's one Generator),
 ``dt = -ln(r1)/alpha_total`` (kept as ``log dt`` too, and ``t`` as ``log t``: at huge
-``c*tau`` the rates pass 1e308 and ``dt`` underflows to 0, while its logarithm stays exact), pick the bond where ``r2*alpha_total`` falls in the cumulative
-propensities, remove it with its triplets, prune what no longer carries stress, relax
-warm-started from the previous positions (re-using the solver state), record.
+``c*tau`` the rates pass 1e308 and ``dt`` underflows to 0, while its logarithm stays
+exact), pick the bond where ``r2*alpha_total`` falls in the cumulative propensities,
+remove it with its triplets, prune what no longer carries stress, relax warm-started from
+the previous positions (re-using the solver state, which starts afresh at every checkpoint
+event), record.
 
 With ``c = 0`` every rate is ``alpha0`` and neither the event order nor the times depend on the
 mechanics, so the network is relaxed only at the record points the user asks for.
@@ -173,7 +175,8 @@ class SeverParams:
             setattr(self, name, _integer(name, getattr(self, name), 0))
         self.checkpoint_every = _integer("checkpoint_every", self.checkpoint_every, 1)
         if not (self.record_dz >= 0 and math.isfinite(self.record_dz)):
-            raise ValueError(f"record_dz must be a finite number >= 0, got record_dz={self.record_dz}")
+            raise ValueError(f"record_dz must be a finite number >= 0, "
+                             f"got record_dz={self.record_dz}")
         from .solvers.relax import METHODS, PRECONDITIONERS
 
         if not (math.isfinite(self.ftol) and self.ftol > 0):

@@ -424,3 +424,18 @@ def test_record_schema_lives_in_one_module():
     # records imports only numpy (not the driver, not io): no import cycle is possible
     src = open(qs.records.__file__).read()
     assert "from ." not in src and "import quasistatic" not in src
+
+
+@pytest.mark.slow
+def test_twenty_random_sigkills_per_configuration(tmp_path):
+    """The study of validation/kill_resume.py: 20 SIGKILLs at random moments (a quarter
+    aimed at the event-0 window) per configuration, c = 0 and c = -50, W = 16; every resume
+    equals the uninterrupted run (about 15 minutes)."""
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "validation"))
+    import kill_resume
+
+    out = tmp_path / "kills.json"
+    assert kill_resume.main(["--kills", "20", "--W", "16", "--json", str(out)]) == 0
+    res = json.load(open(out))
+    assert [r["n_differing"] for r in res] == [0, 0]
+    assert all(r["windows"]["event-0 window"] >= 1 for r in res)
