@@ -85,11 +85,9 @@ def _finite_or_none(v):
 
 
 def cmd_relax(args) -> int:
-    from .io import save_network
+    from .io import check_output_path, save_network
     from .solvers import relax
     from .stress import observables
-
-    from .io import check_output_path
 
     _check_network_args(args)
     _check_solver_args(args)
@@ -444,8 +442,8 @@ def main(argv=None) -> int:
 
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError, PermissionError,
-            IsADirectoryError, NotADirectoryError) as exc:
+    except (ValueError, FileNotFoundError, PermissionError, IsADirectoryError,
+            NotADirectoryError) as exc:  # (a TypeError here would be a bug: not caught)
         print(f"quasistatic {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except RelaxationError as exc:

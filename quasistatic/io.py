@@ -127,9 +127,6 @@ def check_output_path(path, what: str = "out") -> str:
     return path
 
 
-_check_writable = check_output_path  # the old private name
-
-
 def tmp_name(path) -> str:
     """A temporary name next to ``path`` that no other process uses: ``<path>.<pid>.tmp``
     (the same directory, so that ``os.replace`` onto ``path`` is atomic)."""

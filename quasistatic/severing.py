@@ -227,6 +227,10 @@ class RunInterrupted(KeyboardInterrupt):
                          f"holds rows 0-{self.n_rows - 1}, resume point event "
                          f"{self.resume_event}")
 
+    def __reduce__(self):  # picklable with its arguments (a sweep's worker sends it back)
+        return (type(self), (self.signum, self.event, self.path, self.resume_event,
+                             self.n_rows))
+
 
 @dataclass
 class SeverResult:

@@ -273,6 +273,16 @@ def test_signal_saves_rows_and_says_how_to_continue(tmp_path, reference, sig, co
     assert same_run(reference, run) == []
 
 
+def test_run_interrupted_pickles_for_sweep_workers():
+    import pickle
+
+    from quasistatic.severing import RunInterrupted
+
+    e = pickle.loads(pickle.dumps(RunInterrupted(signal.SIGTERM, 9, "r.h5", 6, 10)))
+    assert isinstance(e, KeyboardInterrupt) and (e.signal, e.event, e.resume_event) == (
+        "SIGTERM", 9, 6)
+
+
 # --------------------------------------------------------------------------------------
 # 5. bad input: refused before any work, naming the parameter
 # --------------------------------------------------------------------------------------

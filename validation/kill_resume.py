@@ -6,7 +6,8 @@ trial, a fresh run is started and killed by SIGKILL after a random delay, and co
 with ``--resume`` when the kill left a file, afresh otherwise (a kill before the first
 checkpoint leaves nothing).  The finished file is compared with the reference in every
 column of the event table except the wall-clock ones (NaN equal to NaN) and in the pruned
-bonds.  A quarter of the kills aim at the event-0 window (between the first checkpoint, at
+bonds.  Kills that come after the run ended are reported and replaced by another trial.
+A quarter of the kills aim at the event-0 window (between the first checkpoint, at
 event 0, and the second), the rest are uniform over the reference run's wall time.
 
     python validation/kill_resume.py                   # 20 kills each at c = 0 and c = -50, W = 16
@@ -69,7 +70,11 @@ def study(W: int, c: float, kills: int, rng: np.random.Generator, workdir: str,
     n_rows = len(read_run(ref)["events"])
     windows = {"no file": 0, "event-0 window": 0, "later": 0, "run had ended": 0}
     differing = []
-    for k in range(kills):
+    k = -1
+    # a kill that comes after the run ended killed nothing: it is reported, not counted,
+    # and another trial is drawn (at most kills extra)
+    while sum(v for w, v in windows.items() if w != "run had ended") < kills and k < 2 * kills:
+        k += 1
         path = os.path.join(workdir, f"kill_c{c:g}_{k}.h5")
         proc = subprocess.Popen(sever_cmd(W, c, path), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, env=ENV)
@@ -96,7 +101,9 @@ def study(W: int, c: float, kills: int, rng: np.random.Generator, workdir: str,
             print(f"c={c:g} kill {k:2d}: {where:15s} rows kept {n:4d}/{n_rows}  "
                   f"{'DIFFERS ' + ','.join(bad) if bad else 'identical'}", flush=True)
         os.remove(path)
-    return dict(c=c, W=W, kills=kills, rows=n_rows, reference_wall_s=round(t_ref, 1),
+    effective = sum(v for w, v in windows.items() if w != "run had ended")
+    return dict(c=c, W=W, kills=effective, trials=k + 1, rows=n_rows,
+                reference_wall_s=round(t_ref, 1),
                 windows=windows, n_differing=len(differing), differing=differing)
 
 
