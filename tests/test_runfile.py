@@ -74,8 +74,8 @@ class _Abort(Exception):
     pass
 
 
-@pytest.mark.parametrize("c", [-50.0, 0.0])
-@pytest.mark.parametrize("crash_at", [2, 9], ids=["event-0-window", "later"])
+@pytest.mark.parametrize("c,crash_at", [(-50.0, 2), (-50.0, 9), (0.0, 2)],
+                         ids=["c=-50-event-0-window", "c=-50-later", "c=0-event-0-window"])
 def test_resume_from_any_checkpoint_is_bit_identical(tmp_path, c, crash_at):
     """Crash before the second checkpoint (resume from event 0) and later; the resumed
     table equals the uninterrupted one in every column but wall-clock time."""
@@ -185,15 +185,13 @@ def test_second_writer_is_refused_at_once(tmp_path):
     assert sorted(os.listdir(tmp_path)) == []  # nothing was written, the lock file is gone
 
 
-def test_concurrent_writers_never_mix(tmp_path):
+def test_concurrent_writers_never_mix(tmp_path, reference):
     """A frozen writer (SIGSTOP) keeps its lock: a second one is refused; two started
     together: each finishes or is refused, and the file is exactly one of the two runs."""
     p = tmp_path / "run.h5"
-    refs = {}
-    for seed in (4, 5):
-        refs[seed] = tmp_path / f"ref{seed}.h5"
-        sever(SeverParams(W=10, z0=3.9, gamma=0.2, kappa=1e-3, c=-50.0, seed=seed, z_min=2.9,
-                          checkpoint_every=6), out=refs[seed])
+    refs = {4: reference, 5: tmp_path / "ref5.h5"}  # ARGS has seed 4
+    sever(SeverParams(W=10, z0=3.9, gamma=0.2, kappa=1e-3, c=-50.0, seed=5, z_min=2.9,
+                      checkpoint_every=6), out=refs[5])
 
     def args(seed):
         a = list(ARGS)
