@@ -44,7 +44,8 @@ def test_one_name_for_z():
         assert p.parse_args(["sever", flag, "3.7"]).z0 == 3.7
     assert p.parse_args(["relax", "--z", "3.7"]).z == 3.7
     r = cli("sever", "--z", "7")
-    assert r.returncode == 2 and "z must lie in (0, 6]" in r.stderr
+    # the parameter is named (z0, the SeverParams field that --z/--z0 set) with its range
+    assert r.returncode == 2 and "must lie in (0, 6]" in r.stderr and "z0" in r.stderr
 
 
 def test_o_is_the_primary_output(tmp_path):
