@@ -225,7 +225,10 @@ def test_step_cap_matches_reference_when_active(cut_scene, monkeypatch):
         if COMPILED:  # the compiled step's own cap: same steps to rounding
             rc = fire(m, x1, maxiter=400, variant=variant, maxstep=1e-3, compiled=True,
                       check_minimum=False)
-            assert np.abs(rc.x - xr).max() < 1e-12
+            # its dot products sum in another order, and FIRE amplifies rounding-level
+            # differences step by step (docs/performance.md): measured 2e-13 .. 1.6e-12
+            # after these 400 steps, depending on the start's last bits
+            assert np.abs(rc.x - xr).max() < 1e-10
 
 
 @pytest.mark.parametrize("compiled", [False, None])
