@@ -335,6 +335,17 @@ def test_factor_reuse_policy_and_legacy_reach_same_minimum(relaxed):
     assert rd.min_check["certificate"] in ("weyl", "inertia")
 
 
+def test_shifted_indefinite_lm_option_reaches_same_minimum(relaxed):
+    # shift_tries > 0 (raise lambda past negative curvature; an option, not the default)
+    # from a start far enough out to meet an indefinite A + lambda I: same verified minimum
+    net, m, x0, res = relaxed
+    start = res.x + 3e-2 * np.random.default_rng(13).standard_normal(m.n_dof) * m.free
+    rd = relax(m, start)
+    rs = relax(m, start, geo_options=dict(shift_tries=3))
+    assert rd.success and rs.success
+    assert rs.energy == pytest.approx(rd.energy, rel=1e-8)
+
+
 def test_weyl_certificate_only_within_the_curvature_tolerance(relaxed):
     # a warm start at the certified minimum with a perturbed model must not inherit the
     # certificate: the gap s_f + ||A_now - A_f|| is checked against tau

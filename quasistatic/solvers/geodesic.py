@@ -89,10 +89,13 @@ LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=
 # the rejected step (the damping that actually shortens it); steps on the PSD stand-in
 # retry the exact operator with backoff (``exact_retry``, docs/performance.md "Session 2").
 # (``sticky_psd=True``, refactorising straight to the PSD part after one indefinite exact
-# factor, was measured slower and stays off.)
+# factor, was measured slower and stays off; so does ``shift_tries > 0``, raising lambda
+# past the negative curvature before using the PSD part: fewer steps on single cuts, but
+# 1.6x the factorisations and 1.3x the CPU time of a full W = 32 severing run, and a c = 0
+# transition moved by up to 0.1 in z: docs/performance.md, session 3.)
 DEFAULT = dict(cg_refactor=8, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
                lam_jump=1.0, sticky_psd=False, acc_counts=False, reuse_ratio=0.3,
-               lam_floor_tau=0.5, exact_retry=True, shift_tries=3)
+               lam_floor_tau=0.5, exact_retry=True, shift_tries=0)
 
 
 def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, timer,
