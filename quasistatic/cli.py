@@ -509,7 +509,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with c=0: relax and record every k events")
     rec.add_argument("--record-dz", type=float, default=None,
                      help="with c=0: relax and record when z dropped by dz "
-                          "(default (z0-z_min)/100, i.e. 100 records)")
+                          "(default (z0-z_min)/100: up to 100 records; a run that collapses "
+                          "before z_min writes fewer)")
     rec.add_argument("--snapshot-every", type=int, default=0, help="positions every k events")
     rec.add_argument("--checkpoint-every", type=int, default=25,
                      help="checkpoint every k events (default 25)")

@@ -394,8 +394,13 @@ class RunFile:
         f.attrs.update(format=RUN_FORMAT, format_version=2, package_version=__version__,
                        status="running", stop_reason="")
         write_network(f.create_group("network0"), net)
-        f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
-                         dtype=RECORD_DTYPE)
+        ev = f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
+                              dtype=RECORD_DTYPE)
+        # self-describing columns (as the shear records): JSON maps column -> unit / meaning
+        from .records import COLUMNS
+        ev.attrs["description"] = "the record: one row per event (row 0: the initial state)"
+        ev.attrs["units"] = json.dumps({c[0]: c[2] for c in COLUMNS})
+        ev.attrs["column_descriptions"] = json.dumps({c[0]: c[3] for c in COLUMNS})
         f.create_dataset("pruned_offsets", data=np.zeros(1, np.int64), maxshape=(None,),
                          chunks=(1024,))
         f.create_dataset("pruned_bonds", shape=(0,), maxshape=(None,), chunks=(1024,),
@@ -525,8 +530,9 @@ class RunFile:
 
 
 def read_run(path) -> dict:
-    """Read a severing run: ``{'params', 'events', 'pruned', 'n_checkpointed', 'status',
-    'stop_reason'}``; ``events`` is a structured array of
+    """Read a severing run: ``{'params', 'records', 'events', 'pruned', 'n_checkpointed',
+    'status', 'stop_reason'}``; ``records`` (also under ``events``, the dataset's name) is the
+    structured array that :func:`quasistatic.sever` returns as ``SeverResult.records``, of
     :data:`quasistatic.records.RECORD_DTYPE` (files of format_version 1 lack the ``log_t``
     and ``log_dt`` columns)."""
     with open_h5(path, "path") as f:
@@ -538,7 +544,9 @@ def read_run(path) -> dict:
         offs = f["pruned_offsets"][()]
         flat = f["pruned_bonds"][()]
     pruned = [flat[offs[i]:offs[i + 1]] for i in range(len(ev))]
-    return dict(params=attrs, events=ev, pruned=pruned, n_checkpointed=n,
+    # 'records' is the name SeverResult uses; 'events' (the dataset's name) stays for
+    # existing scripts: the same array under both keys
+    return dict(params=attrs, records=ev, events=ev, pruned=pruned, n_checkpointed=n,
                 status=attrs.get("status"), stop_reason=attrs.get("stop_reason"))
 
 

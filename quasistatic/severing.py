@@ -534,6 +534,8 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
         interrupted()
 
     bar = _progress(p, r, progress)
+    sigma_shown = next((row.get("sigma_xy", np.nan) for row in reversed(rows)
+                        if row.get("relaxed")), np.nan)
     # z of the last relaxed record: the c = 0 record schedule continues from it on resume
     z_last_record = next((row["z"] for row in reversed(rows) if row.get("relaxed")), r.net.z)
     stop = _stop_reason(p, r, last)
@@ -594,7 +596,10 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
                         row.update(r.relax())  # the final record is always relaxed
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(z=f"{row['z']:.3f}", sigma=f"{row.get('sigma_xy', np.nan):.3g}",
+                if row.get("relaxed"):
+                    sigma_shown = row.get("sigma_xy", np.nan)
+                # with c = 0 most rows are not relaxed: show the last relaxed stress
+                bar.set_postfix(z=f"{row['z']:.3f}", sigma_xy=f"{sigma_shown:.3g}",
                                 refresh=False)
             if r.event % p.checkpoint_every == 0 or stop:
                 if run_file is not None:

@@ -68,3 +68,25 @@ def test_lammps_export(tmp_path):
     h = m.box.h
     unwrapped = arr[:, 3:5] + arr[:, 6:8] @ h.T
     assert np.allclose(unwrapped, net.x[m.used], atol=1e-12)
+
+
+def test_run_file_columns_carry_units_and_one_record_name(tmp_path):
+    import json
+
+    import h5py
+
+    from quasistatic.io import read_run
+    from quasistatic.records import COLUMNS, RECORD_DTYPE
+
+    out = tmp_path / "r.h5"
+    res = qs.sever(W=8, z0=4.2, z_min=3.6, gamma=0.1, kappa=1e-3, c=-5.0, seed=2, out=out,
+                   progress=False)
+    run = read_run(out)
+    assert run["records"] is run["events"]
+    assert np.array_equal(run["records"]["z"], res.records["z"])
+    with h5py.File(out, "r") as f:
+        units = json.loads(f["events"].attrs["units"])
+        desc = json.loads(f["events"].attrs["column_descriptions"])
+    assert set(units) == set(RECORD_DTYPE.names) == set(desc)
+    assert units["t"] == "1/alpha0" and units["sigma_xy"] == dict(
+        (c[0], c[2]) for c in COLUMNS)["sigma_xy"] != ""
