@@ -3,9 +3,21 @@
 Construction (:func:`make_network`):
 
 1. cut one random bond on every fiber (no straight system-spanning fiber survives);
-2. remove random bonds in a random order, pruning (:mod:`quasistatic.pruning`) as it goes,
-   and stop at the first removal that brings the pruned network's connectivity to or below
-   the target ``z``; the achieved ``z`` is reported.
+2. remove random bonds in a random order and stop at the first removal that brings the
+   connectivity to or below the target ``z``; where that connectivity is counted is the
+   **z-counting convention** (``z_convention``, see :data:`Z_CONVENTIONS`):
+
+   * ``"pruned"`` (the default): over the network after pruning (:mod:`quasistatic.pruning`:
+     dangling ends, unstrainable and freely hinged clusters), i.e. the network that is
+     simulated.  The target is met by the simulated network itself.
+   * ``"diluted"`` (the literature's, Shivers et al. PRL 122, 188003 (2019) and the same
+     group's methods; see docs/theory.md): over the diluted network *before* anything is
+     pruned (fiber cuts and random removals only); the network is pruned afterwards, so
+     the simulated network has a higher connectivity than the nominal ``z`` (about +0.1
+     at z = 3.3).
+
+   Either way the network that comes out is pruned, and ``net.info`` records the
+   convention, the nominal target, the diluted count and the simulated (pruned) count.
 
 Connectivity ``z = 2 * (active bonds) / (nodes with at least one active bond)``.
 Bending triplets are the consecutive bond pairs of a fiber whose two bonds both exist.
@@ -30,8 +42,15 @@ def connectivity(bonds: np.ndarray, active: np.ndarray) -> float:
     return 2.0 * len(b) / len(np.unique(b))
 
 
-def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None):
+#: the z-counting conventions of :func:`make_network` (see the module docstring)
+Z_CONVENTIONS = ("pruned", "diluted")
+
+
+def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None, z_convention=None):
     """Validate physical parameters before any work; raise ValueError naming the parameter."""
+    if z_convention is not None and z_convention not in Z_CONVENTIONS:
+        raise ValueError(f"z_convention must be one of {Z_CONVENTIONS}, "
+                         f"got z_convention={z_convention!r}")
     if W is not None:
         check_width(W)
     if z is not None:
@@ -171,22 +190,57 @@ def cut_fibers(lattice: Lattice, rng: np.random.Generator) -> np.ndarray:
     return order[first]
 
 
+def diluted_connectivity(bonds: np.ndarray, active: np.ndarray, order: np.ndarray,
+                         n_nodes: int) -> np.ndarray:
+    """Unpruned connectivity after each prefix of a removal sequence, exactly.
+
+    ``bonds`` (M, 2) int, ``active`` (M,) bool the starting mask, ``order`` (R,) distinct
+    active bond indices removed in that order.  Returns ``z`` (R + 1,): ``z[k]`` is
+    :func:`connectivity` of ``active`` without ``order[:k]`` (``2 B / N`` over nodes with
+    at least one bond; 0 when nothing is left).  Vectorised: a node drops out of the count
+    at the step that removes the last of its bonds.
+    """
+    order = np.asarray(order, dtype=np.int64)
+    R = len(order)
+    pos = np.full(len(bonds), R + 1, dtype=np.int64)  # bonds never removed: after the end
+    pos[order] = np.arange(1, R + 1)  # removed at step pos (1-based)
+    pos[~active] = 0  # already gone at the start
+    last = np.zeros(n_nodes, dtype=np.int64)  # step at which a node loses its last bond
+    np.maximum.at(last, bonds[:, 0], pos)
+    np.maximum.at(last, bonds[:, 1], pos)
+    gone = np.bincount(np.minimum(last, R + 1), minlength=R + 2)  # nodes leaving at step k
+    n = (last > 0).sum() - np.cumsum(gone[1:R + 1])
+    n = np.concatenate([[int((last > 0).sum())], n])
+    b = int(active.sum()) - np.arange(R + 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, 2.0 * b / np.maximum(n, 1), 0.0)
+
+
 def make_network(W: int, z: float, *, kappa: float = 0.0, mu: float = 1.0,
                  gamma: float = 0.0, seed=None, rng: np.random.Generator | None = None,
-                 hinges: bool = True) -> Network:
+                 hinges: bool = True, z_convention: str = "pruned") -> Network:
     """Build a diluted, pruned network at connectivity ``z`` (at or just below the target).
 
     Parameters
     ----------
     W : even int >= 4, lattice width (W x W nodes)
-    z : target connectivity in (0, 6]
+    z : target connectivity in (0, 6] (the nominal z; where it is counted is set by
+        ``z_convention``)
     kappa : bending stiffness >= 0 (units mu*l0^2); mu : stretching stiffness > 0
     gamma : applied simple shear (positions start affine)
     seed / rng : seed for ``numpy.random.default_rng`` or a Generator
+    hinges : prune freely hinged clusters too (pruning rule 3)
+    z_convention : ``"pruned"`` (default): the target is met by the pruned network, the one
+        simulated; ``"diluted"`` (the literature's): the target is met by the diluted network
+        before pruning (z = 2B/N over nodes with at least one bond), which is pruned
+        afterwards.  See the module docstring and docs/theory.md.
 
-    The achieved connectivity is ``net.z``; ``net.info`` records the target and counts.
+    The connectivity of the network simulated is ``net.z``; ``net.info`` records
+    ``z_convention``, ``z_target`` (nominal), ``z_diluted`` (the unpruned count at the stop),
+    ``z_pruned`` (= ``net.z`` at construction) and the removal counts.  The same seed gives
+    the same fiber cuts and removal order under both conventions; only the stop differs.
     """
-    check_params(W=W, z=z, mu=mu, kappa=kappa, gamma=gamma)
+    check_params(W=W, z=z, mu=mu, kappa=kappa, gamma=gamma, z_convention=z_convention)
     rng = np.random.default_rng(seed) if rng is None else rng
     lat = triangular_lattice(W)
     active = np.ones(lat.n_bonds, dtype=bool)
@@ -201,22 +255,31 @@ def make_network(W: int, z: float, *, kappa: float = 0.0, mu: float = 1.0,
         a[order[:k]] = False
         return prune(N, B, I, a, trips, hinges=hinges)[0]
 
-    def z_after(k):
-        return connectivity(B, pruned_after(k))
-
-    # z(k) is non-increasing in practice; bisect for the first k with z(k) <= target,
-    # starting from the bracket that the unpruned count gives
-    lo, hi = 0, len(order)
-    if z_after(0) <= z:
-        hi = 0
+    zd = diluted_connectivity(B, active, order, N)
+    if z_convention == "diluted":
+        # exact: the first removal at which the unpruned count reaches the target
+        below = np.flatnonzero(zd <= z)
+        hi = int(below[0]) if len(below) else len(order)
     else:
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if z_after(mid) <= z:
-                hi = mid
-            else:
-                lo = mid
+        def z_after(k):
+            return connectivity(B, pruned_after(k))
+
+        # z(k) is non-increasing in practice; bisect for the first k with z(k) <= target,
+        # starting from the bracket that the unpruned count gives
+        lo, hi = 0, len(order)
+        if z_after(0) <= z:
+            hi = 0
+        else:
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if z_after(mid) <= z:
+                    hi = mid
+                else:
+                    lo = mid
     final = pruned_after(hi)
     net = Network(lat, final, gamma=gamma, mu=mu, kappa=kappa)
-    net.info.update(z_target=float(z), n_removed_random=int(hi), n_fiber_cuts=lat.n_fibers)
+    net.info.update(z_convention=z_convention, z_target=float(z), z_diluted=float(zd[hi]),
+                    z_pruned=float(net.z), n_removed_random=int(hi),
+                    n_fiber_cuts=lat.n_fibers,
+                    n_pruned=int((active.sum() - hi) - net.n_bonds))
     return net

@@ -16,6 +16,16 @@ written to ``OUT/phase_boundary.csv`` (per sample), ``OUT/phase_boundary_summary
     python validation/phase_boundary.py              # default scale (see --help)
     python validation/phase_boundary.py --smoke      # seconds: W=8, two z, one seed
     python validation/phase_boundary.py --scale 2    # 2x the seeds, adds W=64
+    python validation/phase_boundary.py --z-convention diluted --kappa 0 --W 64 \
+        --z 3.0 3.2 3.3 3.4 3.6 3.8 --seeds 16 --out validation/out_lit   # the literature's z
+
+``--z-convention`` (``pruned``, the default, or ``diluted``, the literature's) is the z-counting
+convention of :func:`quasistatic.make_network`; one study (one ``OUT``) uses one convention.
+Every sample records its nominal ``z_target``, the diluted count ``z_diluted`` and the
+connectivity ``z`` of the network actually sheared (pruned).  Each sample is appended to
+``OUT/phase_boundary_samples.jsonl`` as soon as it is done, so a killed study loses nothing;
+``--resume`` skips the samples already there.  Jobs run seed-major (every z at seed 0, then
+every z at seed 1, ...), so a study stopped early has the same number of seeds at every z.
 """
 from __future__ import annotations
 
@@ -31,6 +41,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 import quasistatic as qs
+from quasistatic.network import Z_CONVENTIONS
 from quasistatic.shear import shear, strain_schedule
 from quasistatic.transition import (departure, first_crossing, mean_sem, onset_by_bisection,
                                     peak_location)
@@ -47,13 +58,16 @@ def sample(job):
     except Exception as exc:  # noqa: BLE001  (reported in the CSV and the log)
         W, kappa, z, seed = job[:4]
         return dict(W=W, kappa=kappa, z_target=z, z=math.nan, seed=seed,
+                    z_convention=job[7] if len(job) > 7 else "pruned",
                     error=f"{type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0)
 
 
 def _sample(job, t0):
-    W, kappa, z, seed, gmin, gmax, spd = job
-    net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed)
-    out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed)
+    W, kappa, z, seed, gmin, gmax, spd = job[:7]
+    conv = job[7] if len(job) > 7 else "pruned"
+    net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed, z_convention=conv)
+    out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed, z_convention=conv,
+               z_diluted=net.info["z_diluted"])
     if kappa > 0:
         res = shear(net, strain_schedule(gmin, gmax, spd), refine=True, refine_factor=2.0,
                     max_refine=2, on_fail="flag")
@@ -96,9 +110,12 @@ def summarize(rows):
         ests = ESTIMATORS_K if kappa > 0 else ("onset",)
         for e in ests:
             m, s, n = mean_sem([r.get(e, math.nan) for r in sel])
+            zd = [r.get("z_diluted", math.nan) for r in sel]
             summary.append(dict(W=W, kappa=kappa, z=float(np.mean([r["z"] for r in sel])),
                                 z_target=z, estimator=e, gamma_c=m, sem=s, n=n,
-                                n_samples=len(sel)))
+                                n_samples=len(sel),
+                                z_convention=sel[0].get("z_convention", "pruned"),
+                                z_diluted=float(np.mean(zd))))
     return summary
 
 
@@ -208,6 +225,11 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="validation/out")
     ap.add_argument("--smoke", action="store_true", help="tiny run for the test suite")
+    ap.add_argument("--z-convention", default="pruned", choices=list(Z_CONVENTIONS),
+                    help="where the target z is counted: 'pruned' (the simulated network, "
+                         "default) or 'diluted' (before pruning, the literature's)")
+    ap.add_argument("--resume", action="store_true",
+                    help="skip samples already in OUT/phase_boundary_samples.jsonl")
     ap.add_argument("--resummarize", action="store_true",
                     help="recompute summary, z_c and figure from OUT/phase_boundary.csv")
     ap.add_argument("--append", action="store_true",
@@ -223,12 +245,25 @@ def main(argv=None):
     seeds = max(1, int(round(a.seeds * a.scale)))
     Ws = list(a.W) + [w for w, s in ((64, 2), (128, 8)) if a.scale >= s and w not in a.W]
     os.makedirs(a.out, exist_ok=True)
-    jobs = [(W, k, z, s, a.gamma_min, a.gamma_max, a.steps_per_decade)
-            for W in Ws for k in a.kappa for z in a.z for s in range(seeds)]
+    jobs = [(W, k, z, s, a.gamma_min, a.gamma_max, a.steps_per_decade, a.z_convention)
+            for s in range(seeds) for W in Ws for k in a.kappa for z in a.z]
+    jsonl = os.path.join(a.out, "phase_boundary_samples.jsonl")
+    done = []
+    if a.resume and os.path.exists(jsonl):
+        with open(jsonl) as f:
+            done = [json.loads(line) for line in f if line.strip()]
+        _check_convention(done, a.z_convention, jsonl)
+        have = {(r["W"], r["kappa"], r["z_target"], r["seed"]) for r in done}
+        jobs = [j for j in jobs if (j[0], j[1], j[2], j[3]) not in have]
+    elif os.path.exists(jsonl) and not a.append:
+        os.remove(jsonl)  # a fresh study
     t0 = time.perf_counter()
-    rows = []
+    rows = list(done)
+
     def report(r):
         rows.append(r)
+        with open(jsonl, "a") as f:  # incremental: a killed study keeps its samples
+            f.write(json.dumps(r, default=float) + "\n")
         print(f"W={r['W']} kappa={r['kappa']:g} z={r['z']:.3f} seed={r['seed']}: "
               + " ".join(f"{e}={r[e]:.4g}" for e in ESTIMATORS_K + ("onset",) if e in r)
               + (f" ERROR {r['error']}" if "error" in r else "")
@@ -237,6 +272,7 @@ def main(argv=None):
     old, old_seconds = [], 0.0
     if a.append and os.path.exists(os.path.join(a.out, "phase_boundary.csv")):
         old = _read_rows(a.out)
+        _check_convention(old, a.z_convention, "OUT/phase_boundary.csv")
         jpath = os.path.join(a.out, "phase_boundary.json")
         if os.path.exists(jpath):
             with open(jpath) as f:
@@ -253,9 +289,18 @@ def main(argv=None):
     return _write_outputs(a, kept + rows, seconds=old_seconds + time.perf_counter() - t0)
 
 
+def _check_convention(rows, conv, where):
+    other = {r.get("z_convention") or "pruned" for r in rows} - {conv}
+    if other:
+        raise ValueError(f"z_convention: {where} holds samples with z_convention="
+                         f"{sorted(other)}, this run uses {conv!r}; one study, one convention "
+                         f"(use another --out)")
+
+
 def _read_rows(out):
     with open(os.path.join(out, "phase_boundary.csv")) as f:
-        rows = [{k: (float(v) if k not in ("error", "all_converged") and v not in ("",)
+        rows = [{k: (float(v) if k not in ("error", "all_converged", "z_convention")
+                     and v not in ("",)
                      else v) for k, v in r.items()} for r in csv.DictReader(f)]
     for r in rows:
         r["W"], r["seed"] = int(r["W"]), int(r["seed"])
