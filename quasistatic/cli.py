@@ -27,7 +27,15 @@ def _network_args(p: argparse.ArgumentParser, *, W=16, z=3.6, gamma=0.1, kappa=1
                    help=f"bending stiffness kappa/(mu l0^2) >= 0 (default {kappa})")
     g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness > 0 (default 1)")
     g.add_argument("--seed", type=int, default=0, help="random seed of the network (default 0)")
+    _z_convention_arg(g)
     p.add_argument("--load", metavar="NET.h5", help="read the network from a file instead")
+
+
+def _z_convention_arg(g):
+    g.add_argument("--z-convention", default="pruned", choices=["pruned", "diluted"],
+                   help="where the target z is counted: 'pruned' = on the simulated network "
+                        "(default), 'diluted' = before pruning, the literature's "
+                        "(docs/theory.md)")
 
 
 def _get_network(args):
@@ -37,7 +45,7 @@ def _get_network(args):
     if args.load:
         return load_network(args.load)
     return make_network(args.W, args.z, kappa=args.kappa, mu=args.mu, gamma=args.gamma,
-                        seed=args.seed)
+                        seed=args.seed, z_convention=args.z_convention)
 
 
 def cmd_relax(args) -> int:
@@ -54,6 +62,9 @@ def cmd_relax(args) -> int:
     obs.update(success=bool(res.success), message=str(res.message), nit=int(res.nit),
                method=str(res.method_used), wall_time=float(res.time.get("total", np.nan)),
                W=net.lattice.W, kappa=net.kappa, mu=net.mu)
+    from .io import generation_attrs
+
+    obs.update(generation_attrs(net))  # z_convention, z_target, z_diluted, z_pruned
     text = json.dumps(obs, indent=2)
     print(text)
     if args.json:
@@ -92,7 +103,8 @@ def cmd_sever(args) -> int:
                                else (args.z0 - args.z_min) / 100 if args.c == 0 else 0.0),
                     ftol=args.ftol, method=args.method, preconditioner=args.preconditioner,
                     on_fail=args.on_fail, snapshot_every=args.snapshot_every,
-                    checkpoint_every=args.checkpoint_every).validate()
+                    checkpoint_every=args.checkpoint_every,
+                    z_convention=args.z_convention).validate()
     import os
 
     if os.path.exists(args.out) and not (args.resume or args.overwrite):
@@ -205,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bending stiffness kappa/(mu l0^2) (default 1e-5)")
     g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness (default 1)")
     g.add_argument("--seed", type=int, default=0, help="seed of network and events (default 0)")
+    _z_convention_arg(g)
     k = s.add_argument_group("kinetics")
     k.add_argument("--c", type=float, default=0.0,
                    help="tension feedback: <0 suppresses, >0 enhances severing (default 0)")

@@ -3,7 +3,10 @@
 Network layout (one HDF5 group, by default the file root; see docs/io.md)::
 
     attrs   format="quasistatic.network", format_version=1, package_version,
-            W, Lx, Ly, gamma, mu, kappa, z, n_bonds, n_nodes
+            W, Lx, Ly, gamma, mu, kappa, z, n_bonds, n_nodes,
+            z_convention, z_target, z_diluted, z_pruned   (how the network was generated:
+            the z-counting convention, the nominal z, the unpruned and the pruned count at
+            generation; "unknown"/NaN for a network not made by make_network)
     reference_positions   (N, 2) float64   unsheared lattice positions X
     positions             (N, 2) float64   current positions x (unwrapped)
     lattice_active        (3N,) bool       which lattice bonds exist (exact reconstruction)
@@ -60,7 +63,19 @@ def write_network(group: h5py.Group, net: Network) -> None:
                             package_version=__version__, W=net.lattice.W,
                             Lx=m.box.Lx, Ly=m.box.Ly, gamma=net.gamma, mu=net.mu,
                             kappa=net.kappa, z=net.z, n_bonds=net.n_bonds,
-                            n_nodes=net.n_nodes))
+                            n_nodes=net.n_nodes, **generation_attrs(net)))
+
+
+#: the generation record of :func:`quasistatic.make_network` kept with every network
+GENERATION_KEYS = ("z_convention", "z_target", "z_diluted", "z_pruned")
+
+
+def generation_attrs(net: Network) -> dict:
+    """``z_convention``, ``z_target`` (nominal), ``z_diluted``, ``z_pruned`` from
+    ``net.info`` ("unknown"/NaN when the network was not made by make_network)."""
+    info = net.info or {}
+    return {k: (str(info.get(k, "unknown")) if k == "z_convention"
+                else float(info.get(k, np.nan))) for k in GENERATION_KEYS}
 
 
 def read_network(group: h5py.Group) -> Network:
@@ -73,6 +88,11 @@ def read_network(group: h5py.Group) -> Network:
     active = np.asarray(group["lattice_active"][()], dtype=bool)
     net = Network(lat, active, gamma=float(a["gamma"]), mu=float(a["mu"]),
                   kappa=float(a["kappa"]), x=np.asarray(group["positions"][()], dtype=float))
+    for k in GENERATION_KEYS:  # files written before the convention was recorded lack them
+        if k in a:
+            v = a[k]
+            net.info[k] = v.decode() if isinstance(v, bytes) else (
+                str(v) if k == "z_convention" else float(v))
     if not np.array_equal(net.model().bonds, group["bonds"][()]):
         raise ValueError("stored bonds do not match the lattice mask: file is inconsistent")
     return net
@@ -176,7 +196,7 @@ RUN_FORMAT = "quasistatic.sever"
 #: parameters a resumed run must share with the stored one (stop conditions may change)
 RESUME_KEYS = ("W", "z0", "gamma", "kappa", "mu", "c", "alpha0", "seed", "ftol", "method",
                "preconditioner", "record_every", "record_dz", "checkpoint_every",
-               "snapshot_every")
+               "snapshot_every", "z_convention")
 
 
 def _check_writable(path) -> None:
@@ -230,7 +250,8 @@ class RunFile:
                 raise ValueError(f"resume: {self.path!r} is not a quasistatic severing run")
             mine = self.params.to_dict()
             for k in RESUME_KEYS:
-                stored = f.attrs[k]
+                # runs recorded before z_convention existed used the "pruned" count
+                stored = f.attrs.get(k, "pruned") if k == "z_convention" else f.attrs[k]
                 stored = stored.decode() if isinstance(stored, bytes) else stored
                 if stored != mine[k] and not (isinstance(stored, float) and np.isnan(stored)):
                     raise ValueError(f"resume: parameter {k} differs from the stored run "
@@ -393,7 +414,8 @@ def write_shear(path, result, options: dict) -> None:
     tmp = f"{path}.tmp"
     attrs = {**options, **dict(format=SHEAR_FORMAT, format_version=1,
                                package_version=__version__, W=net.lattice.W, z=net.z,
-                               kappa=net.kappa, mu=net.mu, n_refined=result.n_refined)}
+                               kappa=net.kappa, mu=net.mu, n_refined=result.n_refined,
+                               **generation_attrs(net))}
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs.update(attrs)

@@ -46,9 +46,13 @@ def connectivity(bonds: np.ndarray, active: np.ndarray) -> float:
 Z_CONVENTIONS = ("pruned", "diluted")
 
 
-def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None, z_convention=None):
+_UNSET = object()
+
+
+def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None, z_convention=_UNSET):
     """Validate physical parameters before any work; raise ValueError naming the parameter."""
-    if z_convention is not None and z_convention not in Z_CONVENTIONS:
+    if z_convention is not _UNSET and not (isinstance(z_convention, str)
+                                           and z_convention in Z_CONVENTIONS):
         raise ValueError(f"z_convention must be one of {Z_CONVENTIONS}, "
                          f"got z_convention={z_convention!r}")
     if W is not None:

@@ -71,7 +71,10 @@ class SeverParams:
     """All parameters of a severing run (stored as HDF5 attributes).
 
     Network: ``W`` (even >= 4), ``z0`` starting connectivity in (0, 6] (must lie above the
-    ``z_c(gamma)`` of interest), ``gamma``, ``kappa`` (units mu*l0^2), ``mu``, ``seed``.
+    ``z_c(gamma)`` of interest), ``gamma``, ``kappa`` (units mu*l0^2), ``mu``, ``seed``;
+    ``z_convention`` where ``z0`` is counted (``"pruned"``: on the simulated network;
+    ``"diluted"``: the literature's, before pruning; see :func:`~quasistatic.make_network`).
+    The ``z`` of the records is always that of the simulated (pruned) network.
     Kinetics: ``c`` feedback (1/mu), ``alpha0`` > 0 bare rate.
     Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when sigma_xy falls
     below it; checked at relaxed records), or nothing left that spans the box.
@@ -102,9 +105,11 @@ class SeverParams:
     on_fail: str = "raise"
     snapshot_every: int = 0
     checkpoint_every: int = 25
+    z_convention: str = "pruned"
 
     def validate(self) -> "SeverParams":
-        check_params(W=self.W, z=self.z0, mu=self.mu, kappa=self.kappa, gamma=self.gamma)
+        check_params(W=self.W, z=self.z0, mu=self.mu, kappa=self.kappa, gamma=self.gamma,
+                     z_convention=self.z_convention)
         if not (math.isfinite(self.alpha0) and self.alpha0 > 0):
             raise ValueError(f"alpha0 must be a finite number > 0, got alpha0={self.alpha0}")
         if not math.isfinite(self.c):
@@ -330,7 +335,7 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
         ss = np.random.SeedSequence(p.seed)
         net_ss, ev_ss = ss.spawn(2)
         net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu, gamma=p.gamma,
-                           rng=np.random.default_rng(net_ss))
+                           rng=np.random.default_rng(net_ss), z_convention=p.z_convention)
         r = _Runner(p, net, np.random.default_rng(ev_ss))
         row = r.topology_row()
         row.update(severed=-1, n_pruned=0, dt=0.0, log_alpha_total=np.nan)

@@ -214,13 +214,13 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
 # ---------------------------------------------------------------------------------------
 SHEAR_PROTOCOL_DEFAULTS = dict(W=16, z0=3.3, kappa=1e-5, mu=1.0, gamma_min=1e-3,
                                gamma_max=1.0, steps_per_decade=10, refine=True, ftol=1e-10,
-                               on_fail="flag")
+                               on_fail="flag", z_convention="pruned")
 
 
 def run_shear_protocol(params: dict, out_path) -> dict:
     """One realization for ``quasistatic sweep`` with ``protocol = "shear"``: a network at
     ``z0`` (grid keys W, z0, kappa; options gamma_min, gamma_max, steps_per_decade, refine,
-    ftol, on_fail, mu) sheared through the schedule; writes the shear HDF5 file with
+    ftol, on_fail, mu, z_convention) sheared through the schedule; writes the shear HDF5 file with
     ``status = "finished"``.  A shear run is short, so an unfinished file is redone."""
     from .network import make_network
 
@@ -229,7 +229,7 @@ def run_shear_protocol(params: dict, out_path) -> dict:
         raise ValueError(f"shear protocol: unknown parameters {sorted(unknown)}")
     p = {**SHEAR_PROTOCOL_DEFAULTS, **params}
     net = make_network(int(p["W"]), float(p["z0"]), kappa=float(p["kappa"]), mu=float(p["mu"]),
-                       seed=int(p["seed"]))
+                       seed=int(p["seed"]), z_convention=str(p["z_convention"]))
     res = shear(net, strain_schedule(p["gamma_min"], p["gamma_max"], int(p["steps_per_decade"])),
                 refine=bool(p["refine"]), ftol=float(p["ftol"]), on_fail=p["on_fail"])
     from .io import write_shear

@@ -299,6 +299,10 @@ class Sweep:
                 raise ValueError(f"options: unknown key {k!r}; the {self.protocol} protocol "
                                  f"takes {', '.join(info.option_keys)}")
             opts[k] = _cast(f"options.{k}", v, info.types.get(k, float))
+            if k == "z_convention":  # refuse a bad convention before any run starts
+                from .network import check_params
+
+                check_params(z_convention=opts[k])
         self.options = opts
         red = dict(self.reduce or {})
         for k in red:
