@@ -167,3 +167,24 @@ def test_phase_boundary_sample_records_both_connectivities(tmp_path):
     assert r["z_diluted"] <= 3.6 < r["z"]
     with pytest.raises(ValueError, match="z_convention"):
         pb._check_convention([r], "pruned", "samples")
+
+
+def test_phase_boundary_smoke_under_the_literature_convention(tmp_path):
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "validation"))
+    import csv
+
+    import phase_boundary as pb
+
+    assert pb.main(["--smoke", "--z-convention", "diluted", "--out", str(tmp_path),
+                    "--workers", "1"]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "phase_boundary.csv")))
+    assert {r["z_convention"] for r in rows} == {"diluted"}
+    assert all(float(r["z_diluted"]) <= float(r["z_target"]) < float(r["z"]) for r in rows)
+    assert (tmp_path / "gamma_c_literature.png").stat().st_size > 1000
+    # one study, one convention; the samples file lets a killed study resume
+    with pytest.raises(ValueError, match="z_convention"):
+        pb.main(["--smoke", "--out", str(tmp_path), "--workers", "1", "--resume"])
+    n = len(open(tmp_path / "phase_boundary_samples.jsonl").readlines())
+    assert pb.main(["--smoke", "--z-convention", "diluted", "--out", str(tmp_path),
+                    "--workers", "1", "--resume"]) == 0
+    assert len(open(tmp_path / "phase_boundary_samples.jsonl").readlines()) == n

@@ -47,6 +47,13 @@ from quasistatic.transition import (departure, first_crossing, mean_sem, onset_b
                                     peak_location)
 
 ESTIMATORS_K = ("peak_dGamma", "crossover", "K_departure")
+#: the published kappa = 0 critical strain at z = 3.3 (triangular lattice, W = 140, 50
+#: realizations): Shivers, Arzash, Sharma & MacKintosh, PRL 122, 188003 (2019), Fig. 2(a)
+#: inset, read off the figure's vector graphics (docs/validation.md, section 1b): the mean
+#: line at 0.2426; the plotted histogram (counts 2, 5, 17, 18, 6, 2) has standard deviation
+#: 0.0082, i.e. a standard error of the mean of 0.0012.
+PUBLISHED = dict(z=3.3, gamma_c=0.243, sd=0.0082, sem=0.0012, W=140, n=50,
+                 source="Shivers et al., PRL 122, 188003 (2019), Fig. 2(a) inset")
 GAMMAS_OF_INTEREST = (0.05, 0.1, 0.2, 0.3)
 
 
@@ -67,7 +74,7 @@ def _sample(job, t0):
     conv = job[7] if len(job) > 7 else "pruned"
     net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed, z_convention=conv)
     out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed, z_convention=conv,
-               z_diluted=net.info["z_diluted"])
+               z_diluted=net.info["z_diluted"], gamma_max=gmax)
     if kappa > 0:
         res = shear(net, strain_schedule(gmin, gmax, spd), refine=True, refine_factor=2.0,
                     max_refine=2, on_fail="flag")
@@ -210,6 +217,51 @@ def plot(summary, path):
     plt.close(fig)
 
 
+def plot_literature(summary, path, reference=None):
+    """kappa = 0 onset under the literature's convention against the published point.
+
+    Filled markers: gamma_c against the nominal z (the literature's axis, ``z_target``); open
+    markers: the same samples against the z of the network simulated (pruned).  ``reference``:
+    optional summary rows of a study under the "pruned" convention (drawn on the simulated
+    axis, where both conventions must agree)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.6, 4.2))
+    rows = [s for s in summary if s["kappa"] == 0 and s["estimator"] == "onset"]
+    for k, W in enumerate(sorted({s["W"] for s in rows})):
+        pts = sorted((s for s in rows if s["W"] == W), key=lambda s: s["z_target"])
+        err = [0 if not np.isfinite(s["sem"]) else s["sem"] for s in pts]
+        c = f"C{k}"
+        n = "/".join(sorted({str(s["n"]) for s in pts}))
+        ax.errorbar([s["z_target"] for s in pts], [s["gamma_c"] for s in pts], yerr=err,
+                    marker="os^"[k % 3], color=c, capsize=2, ms=4,
+                    label=f"W={W}, n={n}: vs nominal z (diluted count)")
+        ax.errorbar([s["z"] for s in pts], [s["gamma_c"] for s in pts], yerr=err,
+                    marker="os^"[k % 3], mfc="none", ls=":", color=c, capsize=2, ms=4,
+                    label=f"W={W}: same, vs z simulated (pruned)")
+    if reference:
+        ref = sorted((s for s in reference if s["kappa"] == 0 and s["estimator"] == "onset"),
+                     key=lambda s: s["z"])
+        for W in sorted({s["W"] for s in ref}):
+            pts = [s for s in ref if s["W"] == W]
+            ax.errorbar([s["z"] for s in pts], [s["gamma_c"] for s in pts],
+                        yerr=[s["sem"] for s in pts], color="0.5", lw=0.8, capsize=2,
+                        label=f"'pruned' convention, W={int(W)} (docs/figures)")
+    P = PUBLISHED
+    ax.errorbar([P["z"]], [P["gamma_c"]], yerr=[P["sd"]], marker="*", ms=11, color="k",
+                capsize=3, ls="none", label=f"published, W={P['W']}, n={P['n']} (bar: s.d.)")
+    ax.set_xlabel("z")
+    ax.set_ylabel(r"$\gamma_c$ (kappa = 0 onset)")
+    ax.set_title("critical strain, literature's z convention", fontsize="medium")
+    ax.legend(fontsize="x-small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--W", type=int, nargs="+", default=[16, 32])
@@ -238,7 +290,13 @@ def main(argv=None):
                          "--W 64 --kappa 1e-5 --append to add a size to a finished study")
     a = ap.parse_args(argv)
     if a.resummarize:
-        return _write_outputs(a, _read_rows(a.out), seconds=None)
+        jsonl = os.path.join(a.out, "phase_boundary_samples.jsonl")
+        if os.path.exists(jsonl):  # every sample written so far (also of a killed study)
+            with open(jsonl) as f:
+                rows = [json.loads(line) for line in f if line.strip()]
+        else:
+            rows = _read_rows(a.out)
+        return _write_outputs(a, rows, seconds=None)
     if a.smoke:
         a.W, a.z, a.kappa, a.seeds, a.steps_per_decade = [8], [3.4, 3.9], [0.0, 1e-5], 1, 4
         a.gamma_min = 1e-2
@@ -333,6 +391,16 @@ def _write_outputs(a, rows, seconds):
         json.dump(dict(summary=summary, z_c=zc, threshold_fit=fits, seconds=seconds,
                        args=vars(a)), f, indent=1, default=float)
     plot(summary, os.path.join(a.out, "phase_boundary.png"))
+    if any(s.get("z_convention") == "diluted" and s["kappa"] == 0 for s in summary):
+        ref = None
+        ref_path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs",
+                                "figures", "phase_boundary_summary.csv")
+        if os.path.exists(ref_path):
+            with open(ref_path) as f:
+                ref = [{k: (float(v) if k not in ("estimator", "z_convention") else v)
+                        for k, v in r.items()} for r in csv.DictReader(f)]
+            ref = [r for r in ref if r["W"] == 32]
+        plot_literature(summary, os.path.join(a.out, "gamma_c_literature.png"), ref)
     print(f"\n{'W':>4} {'kappa':>7} {'z':>6} {'estimator':>12} {'gamma_c':>9} {'sem':>8} n")
     for s in summary:
         print(f"{s['W']:>4} {s['kappa']:>7.0e} {s['z']:6.3f} {s['estimator']:>12} "
