@@ -86,6 +86,7 @@ def _sample(job, t0):
         out["all_converged"] = bool(np.all(r["converged"] == 1))
     else:
         cache = {}
+        unconverged = []
 
         def stress(g):
             # warm start from the nearest strain already relaxed below g
@@ -97,11 +98,14 @@ def _sample(job, t0):
             n.set_gamma(g, affine=True)
             m = n.model()
             rr = qs.relax(m, n.x.ravel(), ftol=1e-11)
+            if not rr.success:  # near gamma_c relaxations slow down critically
+                unconverged.append(g)
             cache[g] = rr.x.reshape(-1, 2)
             return qs.stress_tensor(m, rr.x)[0, 1]
 
         out["onset"] = onset_by_bisection(stress, gmin, gmax, threshold=1e-9, rtol=2e-3)
         out["n_steps"] = len(cache)
+        out["n_unconverged"] = len(unconverged)
     out["seconds"] = time.perf_counter() - t0
     return out
 
