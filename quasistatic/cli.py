@@ -28,7 +28,7 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 
 #: SeverParams fields that `quasistatic sever` sets from flags of the same name
 SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
                 "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",
-                "checkpoint_every", "ftol", "method", "preconditioner", "on_fail")
+                "checkpoint_every", "ftol", "method", "preconditioner", "on_fail", "z_convention")
 
 
 def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
@@ -43,6 +43,7 @@ def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1
                    help=f"bending stiffness kappa/(mu l0^2) >= 0 (default {kappa})")
     g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness > 0 (default 1)")
     g.add_argument("--seed", type=int, default=0, help="random seed of the network (default 0)")
+    _z_convention_arg(g)
     p.add_argument("--load", metavar="NET.h5", help="read the network from a file instead")
 
 
@@ -65,6 +66,13 @@ def _check_solver_args(args):
     _validate(args.ftol, args.method, args.preconditioner, None)
 
 
+def _z_convention_arg(g):
+    g.add_argument("--z-convention", default="pruned", choices=["pruned", "diluted"],
+                   help="where the target z is counted: 'pruned' = on the simulated network "
+                        "(default), 'diluted' = before pruning, the literature's "
+                        "(docs/theory.md)")
+
+
 def _get_network(args):
     from .io import load_network
     from .network import make_network
@@ -72,7 +80,7 @@ def _get_network(args):
     if args.load:
         return load_network(args.load)
     net = make_network(args.W, args.z, kappa=args.kappa, mu=args.mu, gamma=args.gamma,
-                       seed=args.seed)
+                       seed=args.seed, z_convention=args.z_convention)
     if net.n_bonds == 0:
         raise ValueError(f"z={args.z:g} leaves no bond after pruning (W={args.W}, seed="
                          f"{args.seed}): every node of a pruned network has >= 2 bonds, so "
@@ -118,6 +126,9 @@ def cmd_relax(args) -> int:
                seed=None if args.load else args.seed,
                z_target=None if args.load else args.z, load=args.load,
                package_version=__version__, units=RELAX_UNITS)
+    from .io import generation_attrs
+
+    obs.update(generation_attrs(net))  # z_convention, z_target, z_diluted, z_pruned
     # strict JSON: NaN (e.g. the nonaffinity at gamma = 0) is written as null
     text = json.dumps({k: json_safe(v) if not isinstance(v, dict) else v for k, v in obs.items()},
                       indent=2, allow_nan=False)
@@ -492,6 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bending stiffness kappa/(mu l0^2) (default 1e-5)")
     g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness (default 1)")
     g.add_argument("--seed", type=int, default=0, help="seed of network and events (default 0)")
+    _z_convention_arg(g)
     k = s.add_argument_group("kinetics")
     k.add_argument("--c", type=float, default=0.0,
                    help="tension feedback: <0 suppresses, >0 enhances severing (default 0)")

@@ -110,7 +110,10 @@ class SeverParams:
 
     Network: ``W`` (even, in [4, 2048]), ``z0`` starting connectivity in (0, 6] (must lie
     above the ``z_c(gamma)`` of interest), ``gamma`` (|gamma| <= 100), ``kappa`` (units
-    mu*l0^2), ``mu``, ``seed`` (integer in [0, 2**63 - 1]).
+    mu*l0^2), ``mu``, ``seed`` (integer in [0, 2**63 - 1]); ``z_convention`` where ``z0`` is
+    counted (``"pruned"``: on the simulated network; ``"diluted"``: the literature's, before
+    pruning; see :func:`~quasistatic.make_network`).  The ``z`` of the records is always that
+    of the simulated (pruned) network.
     Kinetics: ``c`` feedback (1/mu), ``alpha0`` in [1e-100, 1e100] bare rate.
     Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when sigma_xy falls
     below it; checked at relaxed records), or nothing left that spans the box.
@@ -142,6 +145,7 @@ class SeverParams:
     on_fail: str = "raise"
     snapshot_every: int = 0
     checkpoint_every: int = 25
+    z_convention: str = "pruned"
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
@@ -154,7 +158,8 @@ class SeverParams:
             if not isinstance(v, str):
                 raise TypeError(f"{name} must be a string, got {type(v).__name__} {v!r}")
         self.W = _integer("W", self.W, 4)
-        check_params(W=self.W, mu=self.mu, kappa=self.kappa, gamma=self.gamma)
+        check_params(W=self.W, mu=self.mu, kappa=self.kappa, gamma=self.gamma,
+                     z_convention=self.z_convention)
         if not (math.isfinite(self.z0) and 0 < self.z0 <= 6):
             raise ValueError(f"z0 must lie in (0, 6], got z0={self.z0}")
         check_seed(self.seed)
@@ -509,7 +514,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
         ss = np.random.SeedSequence(p.seed)
         net_ss, ev_ss = ss.spawn(2)
         net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu, gamma=p.gamma,
-                           rng=np.random.default_rng(net_ss))
+                           rng=np.random.default_rng(net_ss), z_convention=p.z_convention)
         if net.n_bonds == 0:
             raise ValueError(f"z0={p.z0} leaves no bond after pruning (W={p.W}, seed={p.seed}):"
                              f" every node of a pruned network has >= 2 bonds, so z0 must be"

@@ -16,6 +16,16 @@ written to ``OUT/phase_boundary.csv`` (per sample), ``OUT/phase_boundary_summary
     python validation/phase_boundary.py              # default scale (see --help)
     python validation/phase_boundary.py --smoke      # seconds: W=8, two z, one seed
     python validation/phase_boundary.py --scale 2    # 2x the seeds, adds W=64
+    python validation/phase_boundary.py --z-convention diluted --kappa 0 --W 64 \
+        --z 3.0 3.2 3.3 3.4 3.6 3.8 --seeds 16 --out validation/out_lit   # the literature's z
+
+``--z-convention`` (``pruned``, the default, or ``diluted``, the literature's) is the z-counting
+convention of :func:`quasistatic.make_network`; one study (one ``OUT``) uses one convention.
+Every sample records its nominal ``z_target``, the diluted count ``z_diluted`` and the
+connectivity ``z`` of the network actually sheared (pruned).  Each sample is appended to
+``OUT/phase_boundary_samples.jsonl`` as soon as it is done, so a killed study loses nothing;
+``--resume`` skips the samples already there.  Jobs run seed-major (every z at seed 0, then
+every z at seed 1, ...), so a study stopped early has the same number of seeds at every z.
 """
 from __future__ import annotations
 
@@ -31,11 +41,19 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 import quasistatic as qs
+from quasistatic.network import Z_CONVENTIONS
 from quasistatic.shear import shear, strain_schedule
 from quasistatic.transition import (departure, first_crossing, mean_sem, onset_by_bisection,
                                     peak_location)
 
 ESTIMATORS_K = ("peak_dGamma", "crossover", "K_departure")
+#: the published kappa = 0 critical strain at z = 3.3 (triangular lattice, W = 140, 50
+#: realizations): Shivers, Arzash, Sharma & MacKintosh, PRL 122, 188003 (2019), Fig. 2(a)
+#: inset, read off the figure's vector graphics (docs/validation.md, section 1b): the mean
+#: line at 0.2426; the plotted histogram (counts 2, 5, 17, 18, 6, 2) has standard deviation
+#: 0.0082, i.e. a standard error of the mean of 0.0012.
+PUBLISHED = dict(z=3.3, gamma_c=0.243, sd=0.0082, sem=0.0012, W=140, n=50,
+                 source="Shivers et al., PRL 122, 188003 (2019), Fig. 2(a) inset")
 GAMMAS_OF_INTEREST = (0.05, 0.1, 0.2, 0.3)
 
 
@@ -47,13 +65,16 @@ def sample(job):
     except Exception as exc:  # noqa: BLE001  (reported in the CSV and the log)
         W, kappa, z, seed = job[:4]
         return dict(W=W, kappa=kappa, z_target=z, z=math.nan, seed=seed,
+                    z_convention=job[7] if len(job) > 7 else "pruned",
                     error=f"{type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0)
 
 
 def _sample(job, t0):
-    W, kappa, z, seed, gmin, gmax, spd = job
-    net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed)
-    out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed)
+    W, kappa, z, seed, gmin, gmax, spd = job[:7]
+    conv = job[7] if len(job) > 7 else "pruned"
+    net = qs.make_network(W, z, kappa=kappa, gamma=0.0, seed=seed, z_convention=conv)
+    out = dict(W=W, kappa=kappa, z_target=z, z=net.z, seed=seed, z_convention=conv,
+               z_diluted=net.info["z_diluted"], gamma_max=gmax)
     if kappa > 0:
         res = shear(net, strain_schedule(gmin, gmax, spd), refine=True, refine_factor=2.0,
                     max_refine=2, on_fail="flag")
@@ -65,6 +86,7 @@ def _sample(job, t0):
         out["all_converged"] = bool(np.all(r["converged"] == 1))
     else:
         cache = {}
+        unconverged = []
 
         def stress(g):
             # warm start from the nearest strain already relaxed below g
@@ -76,11 +98,14 @@ def _sample(job, t0):
             n.set_gamma(g, affine=True)
             m = n.model()
             rr = qs.relax(m, n.x.ravel(), ftol=1e-11)
+            if not rr.success:  # near gamma_c relaxations slow down critically
+                unconverged.append(g)
             cache[g] = rr.x.reshape(-1, 2)
             return qs.stress_tensor(m, rr.x)[0, 1]
 
         out["onset"] = onset_by_bisection(stress, gmin, gmax, threshold=1e-9, rtol=2e-3)
         out["n_steps"] = len(cache)
+        out["n_unconverged"] = len(unconverged)
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -96,9 +121,12 @@ def summarize(rows):
         ests = ESTIMATORS_K if kappa > 0 else ("onset",)
         for e in ests:
             m, s, n = mean_sem([r.get(e, math.nan) for r in sel])
+            zd = [r.get("z_diluted", math.nan) for r in sel]
             summary.append(dict(W=W, kappa=kappa, z=float(np.mean([r["z"] for r in sel])),
                                 z_target=z, estimator=e, gamma_c=m, sem=s, n=n,
-                                n_samples=len(sel)))
+                                n_samples=len(sel),
+                                z_convention=sel[0].get("z_convention", "pruned"),
+                                z_diluted=float(np.mean(zd))))
     return summary
 
 
@@ -204,6 +232,51 @@ def plot(summary, path):
     plt.close(fig)
 
 
+def plot_literature(summary, path, reference=None):
+    """kappa = 0 onset under the literature's convention against the published point.
+
+    Filled markers: gamma_c against the nominal z (the literature's axis, ``z_target``); open
+    markers: the same samples against the z of the network simulated (pruned).  ``reference``:
+    optional summary rows of a study under the "pruned" convention (drawn on the simulated
+    axis, where both conventions must agree)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.6, 4.2))
+    rows = [s for s in summary if s["kappa"] == 0 and s["estimator"] == "onset"]
+    for k, W in enumerate(sorted({s["W"] for s in rows})):
+        pts = sorted((s for s in rows if s["W"] == W), key=lambda s: s["z_target"])
+        err = [0 if not np.isfinite(s["sem"]) else s["sem"] for s in pts]
+        c = f"C{k}"
+        n = "/".join(sorted({str(s["n"]) for s in pts}))
+        ax.errorbar([s["z_target"] for s in pts], [s["gamma_c"] for s in pts], yerr=err,
+                    marker="os^"[k % 3], color=c, capsize=2, ms=4,
+                    label=f"W={W}, n={n}: vs nominal z (diluted count)")
+        ax.errorbar([s["z"] for s in pts], [s["gamma_c"] for s in pts], yerr=err,
+                    marker="os^"[k % 3], mfc="none", ls=":", color=c, capsize=2, ms=4,
+                    label=f"W={W}: same, vs z simulated (pruned)")
+    if reference:
+        ref = sorted((s for s in reference if s["kappa"] == 0 and s["estimator"] == "onset"),
+                     key=lambda s: s["z"])
+        for W in sorted({s["W"] for s in ref}):
+            pts = [s for s in ref if s["W"] == W]
+            ax.errorbar([s["z"] for s in pts], [s["gamma_c"] for s in pts],
+                        yerr=[s["sem"] for s in pts], color="0.5", lw=0.8, capsize=2,
+                        label=f"'pruned' convention, W={int(W)} (docs/figures)")
+    P = PUBLISHED
+    ax.errorbar([P["z"]], [P["gamma_c"]], yerr=[P["sd"]], marker="*", ms=11, color="k",
+                capsize=3, ls="none", label=f"published, W={P['W']}, n={P['n']} (bar: s.d.)")
+    ax.set_xlabel("z")
+    ax.set_ylabel(r"$\gamma_c$ (kappa = 0 onset)")
+    ax.set_title("critical strain, literature's z convention", fontsize="medium")
+    ax.legend(fontsize="x-small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--W", type=int, nargs="+", default=[16, 32])
@@ -222,6 +295,11 @@ def main(argv=None):
     ap.add_argument("--plot-summary", metavar="SUMMARY.csv",
                     help="only redraw the figure from a phase_boundary_summary.csv "
                          "(e.g. docs/figures/) into OUT/phase_boundary.png")
+    ap.add_argument("--z-convention", default="pruned", choices=list(Z_CONVENTIONS),
+                    help="where the target z is counted: 'pruned' (the simulated network, "
+                         "default) or 'diluted' (before pruning, the literature's)")
+    ap.add_argument("--resume", action="store_true",
+                    help="skip samples already in OUT/phase_boundary_samples.jsonl")
     ap.add_argument("--resummarize", action="store_true",
                     help="recompute summary, z_c and figure from OUT/phase_boundary.csv")
     ap.add_argument("--append", action="store_true",
@@ -240,19 +318,38 @@ def main(argv=None):
         print("wrote", os.path.join(a.out, "phase_boundary.png"))
         return 0
     if a.resummarize:
-        return _write_outputs(a, _read_rows(a.out), seconds=None)
+        jsonl = os.path.join(a.out, "phase_boundary_samples.jsonl")
+        if os.path.exists(jsonl):  # every sample written so far (also of a killed study)
+            with open(jsonl) as f:
+                rows = [json.loads(line) for line in f if line.strip()]
+        else:
+            rows = _read_rows(a.out)
+        return _write_outputs(a, rows, seconds=None)
     if a.smoke:
         a.W, a.z, a.kappa, a.seeds, a.steps_per_decade = [8], [3.4, 3.9], [0.0, 1e-5], 1, 4
         a.gamma_min = 1e-2
     seeds = max(1, int(round(a.seeds * a.scale)))
     Ws = list(a.W) + [w for w, s in ((64, 2), (128, 8)) if a.scale >= s and w not in a.W]
     os.makedirs(a.out, exist_ok=True)
-    jobs = [(W, k, z, s, a.gamma_min, a.gamma_max, a.steps_per_decade)
-            for W in Ws for k in a.kappa for z in a.z for s in range(seeds)]
+    jobs = [(W, k, z, s, a.gamma_min, a.gamma_max, a.steps_per_decade, a.z_convention)
+            for s in range(seeds) for W in Ws for k in a.kappa for z in a.z]
+    jsonl = os.path.join(a.out, "phase_boundary_samples.jsonl")
+    done = []
+    if a.resume and os.path.exists(jsonl):
+        with open(jsonl) as f:
+            done = [json.loads(line) for line in f if line.strip()]
+        _check_convention(done, a.z_convention, jsonl)
+        have = {(r["W"], r["kappa"], r["z_target"], r["seed"]) for r in done}
+        jobs = [j for j in jobs if (j[0], j[1], j[2], j[3]) not in have]
+    elif os.path.exists(jsonl) and not a.append:
+        os.remove(jsonl)  # a fresh study
     t0 = time.perf_counter()
-    rows = []
+    rows = list(done)
+
     def report(r):
         rows.append(r)
+        with open(jsonl, "a") as f:  # incremental: a killed study keeps its samples
+            f.write(json.dumps(r, default=float) + "\n")
         print(f"W={r['W']} kappa={r['kappa']:g} z={r['z']:.3f} seed={r['seed']}: "
               + " ".join(f"{e}={r[e]:.4g}" for e in ESTIMATORS_K + ("onset",) if e in r)
               + (f" ERROR {r['error']}" if "error" in r else "")
@@ -261,6 +358,7 @@ def main(argv=None):
     old, old_seconds = [], 0.0
     if a.append and os.path.exists(os.path.join(a.out, "phase_boundary.csv")):
         old = _read_rows(a.out)
+        _check_convention(old, a.z_convention, "OUT/phase_boundary.csv")
         jpath = os.path.join(a.out, "phase_boundary.json")
         if os.path.exists(jpath):
             with open(jpath) as f:
@@ -277,9 +375,18 @@ def main(argv=None):
     return _write_outputs(a, kept + rows, seconds=old_seconds + time.perf_counter() - t0)
 
 
+def _check_convention(rows, conv, where):
+    other = {r.get("z_convention") or "pruned" for r in rows} - {conv}
+    if other:
+        raise ValueError(f"z_convention: {where} holds samples with z_convention="
+                         f"{sorted(other)}, this run uses {conv!r}; one study, one convention "
+                         f"(use another --out)")
+
+
 def _read_rows(out):
     with open(os.path.join(out, "phase_boundary.csv")) as f:
-        rows = [{k: (float(v) if k not in ("error", "all_converged") and v not in ("",)
+        rows = [{k: (float(v) if k not in ("error", "all_converged", "z_convention")
+                     and v not in ("",)
                      else v) for k, v in r.items()} for r in csv.DictReader(f)]
     for r in rows:
         r["W"], r["seed"] = int(r["W"]), int(r["seed"])
@@ -312,6 +419,16 @@ def _write_outputs(a, rows, seconds):
         json.dump(dict(summary=summary, z_c=zc, threshold_fit=fits, seconds=seconds,
                        args=vars(a)), f, indent=1, default=float)
     plot(summary, os.path.join(a.out, "phase_boundary.png"))
+    if any(s.get("z_convention") == "diluted" and s["kappa"] == 0 for s in summary):
+        ref = None
+        ref_path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs",
+                                "figures", "phase_boundary_summary.csv")
+        if os.path.exists(ref_path):
+            with open(ref_path) as f:
+                ref = [{k: (float(v) if k not in ("estimator", "z_convention") else v)
+                        for k, v in r.items()} for r in csv.DictReader(f)]
+            ref = [r for r in ref if r["W"] == 32]
+        plot_literature(summary, os.path.join(a.out, "gamma_c_literature.png"), ref)
     print(f"\n{'W':>4} {'kappa':>7} {'z':>6} {'estimator':>12} {'gamma_c':>9} {'sem':>8} n")
     for s in summary:
         print(f"{s['W']:>4} {s['kappa']:>7.0e} {s['z']:6.3f} {s['estimator']:>12} "
