@@ -188,3 +188,16 @@ def test_phase_boundary_smoke_under_the_literature_convention(tmp_path):
     assert pb.main(["--smoke", "--z-convention", "diluted", "--out", str(tmp_path),
                     "--workers", "1", "--resume"]) == 0
     assert len(open(tmp_path / "phase_boundary_samples.jsonl").readlines()) == n
+
+
+def test_sweep_option_reaches_the_run_file(tmp_path):
+    from quasistatic.sweep import Sweep, run_sweep
+
+    sw = Sweep(protocol="sever", seed=1, n_seeds=1,
+               grid=dict(W=8, z0=3.7, gamma=0.2, kappa=1e-3),
+               options=dict(z_convention="diluted", z_min=3.4, max_events=3))
+    run_sweep(sw, tmp_path, workers=1, verbose=False)
+    (f,) = [p for p in tmp_path.glob("W=8_*.h5")]
+    with h5py.File(f, "r") as h:
+        assert h.attrs["z_convention"] == "diluted"
+        assert h["network0"].attrs["z_target"] == 3.7 < h["network0"].attrs["z"]
