@@ -114,7 +114,7 @@ def _check_line(tag: str) -> str:
 
 def _check(net: Network, angle: str, minimize: str, ftol: float):
     if angle not in ANGLE_MODES:
-        raise ValueError(f"angle must be one of {ANGLE_MODES}, got angle={angle!r}")
+        raise ValueError(f"angle must be one of {', '.join(ANGLE_MODES)}, got angle={angle!r}")
     if minimize not in ("fire", "cg", "none"):
         raise ValueError(f"minimize must be 'fire', 'cg' or 'none', got minimize={minimize!r}")
     if not (np.isfinite(ftol) and ftol > 0):

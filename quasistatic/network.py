@@ -75,7 +75,7 @@ def check_params(*, W=None, z=None, mu=None, kappa=None, gamma=None, z_conventio
     (TypeError when it is not a number at all)."""
     if z_convention is not _UNSET and not (isinstance(z_convention, str)
                                            and z_convention in Z_CONVENTIONS):
-        raise ValueError(f"z_convention must be one of {Z_CONVENTIONS}, "
+        raise ValueError(f"z_convention must be one of {', '.join(Z_CONVENTIONS)}, "
                          f"got z_convention={z_convention!r}")
     if W is not None:
         if isinstance(W, (int, np.integer)) and not isinstance(W, bool) and int(W) > W_MAX:

@@ -138,7 +138,7 @@ def test_sever_and_shear_records_carry_the_convention(tmp_path):
 
 @pytest.mark.parametrize("bad", ["literature", "", None, 3])
 def test_bad_convention_refused_naming_the_parameter(bad):
-    with pytest.raises(ValueError, match=r"z_convention must be one of \('pruned', 'diluted'\)"):
+    with pytest.raises(ValueError, match=r"z_convention must be one of pruned, diluted"):
         qs.make_network(8, 3.3, z_convention=bad)
     with pytest.raises(ValueError, match="z_convention"):
         SeverParams(z_convention=bad).validate()

@@ -35,9 +35,9 @@ def _validate(ftol, method, preconditioner, maxiter):
     if not (isinstance(ftol, (int, float, np.floating)) and np.isfinite(ftol) and ftol > 0):
         raise ValueError(f"ftol must be a finite number > 0, got ftol={ftol!r}")
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got method={method!r}")
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got method={method!r}")
     if preconditioner not in PRECONDITIONERS:
-        raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}, "
+        raise ValueError(f"preconditioner must be one of {', '.join(PRECONDITIONERS)}, "
                          f"got preconditioner={preconditioner!r}")
     if preconditioner == "qdldl" and "qdldl" not in available_backends():
         raise ValueError("preconditioner='qdldl' needs the qdldl package (pip install qdldl); "
