@@ -312,6 +312,10 @@ class EnergyModel:
 
     def energy_gradient_into(self, x, out):
         """``(H, out)`` with ``out`` (2N,) overwritten by dH/dx (no allocation; compiled)."""
+        if not self.fast:  # numpy path (no numba, or the reference on purpose)
+            e, g = self.energy_gradient(x)
+            out[:] = g
+            return e, out
         p = self._pos(x)
         out[:] = 0.0
         e = _kn.stretch_energy_grad(p, self.bonds, self.shift, self.l0, self.k, out)

@@ -25,7 +25,7 @@ from . import ldl as _ldl
 
 try:  # nested-dissection orderings (METIS) for the compiled LDL^T
     import pymetis as _pymetis
-except ImportError:  # pragma: no cover - optional
+except ImportError:  # pragma: no cover - pymetis is a dependency; AMD stays the fallback
     _pymetis = None
 
 BACKENDS = ("ldl", "qdldl", "superlu")
@@ -56,7 +56,8 @@ def fill_ordering(A) -> tuple[np.ndarray, str]:
     Nested dissection (METIS through pymetis) when installed, else qdldl's AMD, else
     SuperLU's minimum degree on ``A^T + A``.  Measured on the W = 128 severing Hessian
     (n = 31k): nested dissection leaves 15 % less fill than AMD and makes the compiled
-    factorisation 2x faster than with AMD (docs/performance.md).
+    factorisation 2.2x faster than with AMD (docs/performance.md).  Computed once per
+    sparsity pattern (about 0.1 s at W = 64).
     """
     n = A.shape[0]
     if _pymetis is not None and n > 2:
