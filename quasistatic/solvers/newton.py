@@ -149,7 +149,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
     cg_maxiter : CG cap per step (default: from the measured set-up/iteration cost for
         'factor', 2000 otherwise)
     fire_fallback, stall_steps, fire_steps, max_fallbacks : FIRE 2.0 fallback controls
-    factor_backend : 'qdldl' | 'superlu' | None (the fastest installed) for 'factor'
+    factor_backend : 'ldl' | 'qdldl' | 'superlu' | None (the default backend) for 'factor'
     """
     t_start = time.perf_counter()
     T = _Timer()

@@ -23,7 +23,8 @@ def choose_preconditioner(model, preconditioner="auto"):
     Measured on these Hessians (docs/performance.md): a sparse LDL^T factorisation (qdldl
     4-5 ms at W = 64, SuperLU with a kept ordering 15 ms) costs about 10-15 PCG iterations,
     makes PCG converge in 1-3 iterations, and stays reusable across a bond cut; the
-    backend is qdldl when installed (a dependency), else SuperLU.  Smoothed-aggregation AMG needs
+    backend is the compiled LDL^T (:mod:`.ldl`, nested-dissection ordering) with numba,
+    else qdldl, else SuperLU.  Smoothed-aggregation AMG needs
     hundreds to thousands of iterations because a third of the modes are floppy (held only
     by bending, stiffness ~ kappa) and are not in its near-null space; Jacobi needs
     thousands.  So ``auto`` is ``factor`` (measured at W = 32 and 64).
@@ -88,14 +89,16 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
     Parameters
     ----------
     model : problem with ``energy``, ``energy_gradient``, ``gradient``, ``hessian``,
-        ``energy_change``, ``free``, ``used``, ``n_dof`` (an ``EnergyModel``).
+        ``energy_change``, ``free``, ``used``, ``n_dof`` (an ``EnergyModel``); the fast paths
+        use ``term_dofs``, ``term_keys``, ``hessian_into``, ``energy_terms``, ``residuals``,
+        ``residual_jtw`` when it has them (:mod:`.assembly`, :mod:`.geodesic`).
     x0 : (2N,) float, start positions (units l0), interleaved; not modified.
     ftol : converged when max |force component| over free DOFs < ftol (units mu).
     method : 'newton' (trust-region Newton-PCG, FIRE 2.0 fallback), 'fire', 'fire2', or
         'lbfgs' (scipy L-BFGS-B, a reference).
     preconditioner : 'auto' (= 'factor', see :func:`choose_preconditioner`), 'factor'
-        (sparse LDL^T with the fastest backend installed: qdldl, else SuperLU), 'qdldl' or
-        'superlu' (that backend), 'amg', 'jacobi' (Newton only).
+        (sparse LDL^T with the fastest backend installed: ldl, else qdldl, else SuperLU),
+        'ldl', 'qdldl' or 'superlu' (that backend), 'amg', 'jacobi' (Newton only).
     maxiter : Newton iterations (default 1000) or FIRE/L-BFGS steps (default 200000).
     state : :class:`SolverState` from a previous result (``res.state``) to warm-start the
         linear algebra; it is checked for compatibility and rebuilt when needed.
