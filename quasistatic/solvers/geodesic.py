@@ -10,7 +10,10 @@ curved valley instead: with the second directional derivative of the gradient al
     T[p, p] ~ 2/h^2 (g(x + h p) - g(x) - h A p),
 
 the acceleration ``a = -(B + lambda I)^-1 T[p, p]`` (the *same* damped operator as the
-step, one more solve) and the step ``p + a/2`` stays on the valley to second order.  A
+step, one more solve) and the step ``p + a/2`` stays on the valley to second order.  By
+default (``form="residual"``, Transtrum & Sethna's form) ``T[p, p]`` is replaced by
+``J^T r''[p, p]``, the second difference of the problem's least-squares residuals
+(``model.residuals``, ``model.residual_jtw``; the solver knows no physics).  A
 step is accepted when ``2 |a| / |p| <= alpha`` (Euclidean, i.e. in displacements, the
 norm of the geometric curvature) and the term-by-term energy change is negative.
 
