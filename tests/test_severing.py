@@ -137,15 +137,10 @@ def test_c0_sparse_records_equal_every_event_records():
     for k in ("sigma_xy", "sigma_xx", "H_stretch", "H_bend"):
         scale = np.abs(a[k][rel]).max()  # tiny values near collapse: compare to the scale
         assert np.allclose(b[k][rel], a[k][rel], rtol=1e-6, atol=1e-8 * scale), k
-    # positions (hence Gamma) are fixed only up to zero-energy motions (parts held at two
-    # hinges, which pruning keeps), which appear at some records even above z = 3: Gamma
-    # must agree at most records, and where it does not, the two states must have the same
-    # energy to rounding (the same minimum, moved along a zero mode), not another minimum
+    # positions (hence Gamma) are fixed only up to zero-energy motions, which appear in the
+    # sparse networks near collapse; compare Gamma where the network is still well connected
     well = rel & (b["z"] > 3.0)
-    same = np.isclose(b["nonaffinity"][well], a["nonaffinity"][well], rtol=1e-6)
-    assert same.mean() >= 0.8, same
-    dH = np.abs(b["H_total"][well] - a["H_total"][well]) / a["H_total"][well]
-    assert np.all(dH[~same] < 1e-12), dH[~same]
+    assert np.allclose(b["nonaffinity"][well], a["nonaffinity"][well], rtol=1e-6)
 
 
 def test_gamma0_needs_no_solve():
