@@ -57,12 +57,17 @@ def _wrap(a):
 # stretching
 # ---------------------------------------------------------------------------------------
 @_jit
+def _bond(pos, bonds, shift, b):
+    # nodes and bond vector d = x_j - x_i + shift of bond b
+    i, j = bonds[b, 0], bonds[b, 1]
+    return i, j, pos[j, 0] - pos[i, 0] + shift[b, 0], pos[j, 1] - pos[i, 1] + shift[b, 1]
+
+
+@_jit
 def stretch_energies(pos, bonds, shift, l0, k, out):
     """Per-bond energies ``k/2 (l - l0)^2`` into ``out`` (M,)."""
     for b in range(bonds.shape[0]):
-        i, j = bonds[b, 0], bonds[b, 1]
-        dx = pos[j, 0] - pos[i, 0] + shift[b, 0]
-        dy = pos[j, 1] - pos[i, 1] + shift[b, 1]
+        i, j, dx, dy = _bond(pos, bonds, shift, b)
         ext = math.sqrt(dx * dx + dy * dy) - l0[b]
         out[b] = 0.5 * k[b] * ext * ext
     return out
@@ -73,9 +78,7 @@ def stretch_energy_grad(pos, bonds, shift, l0, k, grad):
     """Total stretching energy; its gradient is *added* to ``grad`` (2N,)."""
     e = 0.0
     for b in range(bonds.shape[0]):
-        i, j = bonds[b, 0], bonds[b, 1]
-        dx = pos[j, 0] - pos[i, 0] + shift[b, 0]
-        dy = pos[j, 1] - pos[i, 1] + shift[b, 1]
+        i, j, dx, dy = _bond(pos, bonds, shift, b)
         l = math.sqrt(dx * dx + dy * dy)
         ext = l - l0[b]
         e += 0.5 * k[b] * ext * ext
@@ -98,9 +101,7 @@ def stretch_hessian_into(pos, bonds, shift, l0, k, psd, slots, data):
     """
     h = np.empty(4)
     for b in range(bonds.shape[0]):
-        i, j = bonds[b, 0], bonds[b, 1]
-        dx = pos[j, 0] - pos[i, 0] + shift[b, 0]
-        dy = pos[j, 1] - pos[i, 1] + shift[b, 1]
+        i, j, dx, dy = _bond(pos, bonds, shift, b)
         l = math.sqrt(dx * dx + dy * dy)
         nx, ny = dx / l, dy / l
         g = 1.0 - l0[b] / l
@@ -124,9 +125,7 @@ def stretch_hessian_into(pos, bonds, shift, l0, k, psd, slots, data):
 def stretch_residuals(pos, bonds, shift, l0, k, out):
     """Least-squares residuals ``sqrt(k) (l - l0)`` (energy = sum r^2 / 2) into ``out``."""
     for b in range(bonds.shape[0]):
-        i, j = bonds[b, 0], bonds[b, 1]
-        dx = pos[j, 0] - pos[i, 0] + shift[b, 0]
-        dy = pos[j, 1] - pos[i, 1] + shift[b, 1]
+        i, j, dx, dy = _bond(pos, bonds, shift, b)
         out[b] = math.sqrt(k[b]) * (math.sqrt(dx * dx + dy * dy) - l0[b])
     return out
 
@@ -135,9 +134,7 @@ def stretch_residuals(pos, bonds, shift, l0, k, out):
 def stretch_residual_jtw(pos, bonds, shift, k, w, out):
     """Add ``J^T w`` of the stretching residuals (the gradient of ``sum w_b r_b``) to ``out``."""
     for b in range(bonds.shape[0]):
-        i, j = bonds[b, 0], bonds[b, 1]
-        dx = pos[j, 0] - pos[i, 0] + shift[b, 0]
-        dy = pos[j, 1] - pos[i, 1] + shift[b, 1]
+        i, j, dx, dy = _bond(pos, bonds, shift, b)
         c = w[b] * math.sqrt(k[b]) / math.sqrt(dx * dx + dy * dy)
         out[2 * i] -= c * dx
         out[2 * i + 1] -= c * dy
