@@ -69,6 +69,29 @@ def test_negative_direction_has_the_pivot_curvature(backend):
     assert pc.Factor(sym_sparse(40, 5.0, seed=3), backend=backend).negative_direction() is None
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ldl_probe_is_exact_when_definite_and_stops_early_otherwise(seed):
+    # positive definite: the probe factor is the full factor, bit for bit
+    A = sym_sparse(60, 12.0, seed=seed)
+    F, P = pc.Factor(A, backend="ldl"), pc.Factor(A, backend="ldl", probe=True)
+    assert F.positive_definite and P.positive_definite and not P.partial
+    assert np.array_equal(F.d, P.d)
+    b = np.random.default_rng(seed).standard_normal(60)
+    assert np.array_equal(F.solve(b), P.solve(b))
+    # indefinite: stops at its first negative pivot; that pivot is the full factor's
+    # first negative one, and its direction has curvature 1/D_k < 0
+    A = sym_sparse(60, -0.05, seed=seed)
+    F, P = pc.Factor(A, backend="ldl"), pc.Factor(A, backend="ldl", probe=True)
+    assert F.n_neg > 0 and P.partial and not P.positive_definite and P.n_neg == 1
+    k = P._ldl.k_stop
+    assert k == int(np.flatnonzero(F.d < 0)[0])
+    assert np.array_equal(P.d[:k + 1], F.d[:k + 1]) and np.all(np.isnan(P.d[k + 1:]))
+    w = P.negative_direction()
+    assert np.isclose(w @ (A @ w), 1.0 / P.d[k], rtol=1e-8) and 1.0 / P.d[k] < 0
+    with pytest.raises(RuntimeError, match="probe"):
+        P.solve(b)
+
+
 def test_backends_agree_on_inertia_and_solution():
     if len(BACKENDS) < 2:
         pytest.skip("only one backend installed")

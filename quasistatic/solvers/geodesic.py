@@ -187,8 +187,10 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
             F = None
             if not (sticky_psd and psd_seen):
                 use_psd, B = False, A
+                # probe: an indefinite A + lam I is dropped for the PSD part below, so its
+                # factorisation may stop at the first negative pivot
                 F = pc.Factor(add_diag(B, lam), symbolic=stats.get("symbolic"),
-                               backend=stats.get("factor_backend"))
+                               backend=stats.get("factor_backend"), probe=True)
                 counts["setups"] += 1
                 stats["symbolic"] = F.symbolic
                 for _ in range(shift_tries):
@@ -207,7 +209,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                         break
                     lam = lam_new
                     F = pc.Factor(add_diag(B, lam), symbolic=stats.get("symbolic"),
-                                  backend=stats.get("factor_backend"))
+                                  backend=stats.get("factor_backend"), probe=True)
                     counts["setups"] += 1
                     counts["shifted"] = counts.get("shifted", 0) + 1
                 F.A_ref, F.shift = (A, lam) if F.positive_definite else (None, None)

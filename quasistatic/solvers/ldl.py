@@ -52,9 +52,12 @@ def _symbolic(n, Ap, Ai, parent, lnz, flag):
 
 
 @_jit
-def _numeric(n, Ap, Ai, Ax, Lp, parent, Li, Lx, D, y, pattern, flag, lnz):
-    """Numeric LDL^T of the upper CSC (Ap, Ai, Ax); returns the number of pivots <= 0, or
-    -1 at an exact zero (or non-finite) pivot, where the factorisation stops."""
+def _numeric(n, Ap, Ai, Ax, Lp, parent, Li, Lx, D, y, pattern, flag, lnz, stop_neg):
+    """Numeric LDL^T of the upper CSC (Ap, Ai, Ax); returns ``(n_neg, k_stop)``: the number
+    of pivots < 0, or -1 at an exact zero (or non-finite) pivot, where the factorisation
+    stops; with ``stop_neg`` it also stops at the first negative pivot (``k_stop``, else -1).
+    Rows ``0..k_stop`` of L and ``D[:k_stop + 1]`` are then complete, and column j of L
+    holds its first ``lnz[j]`` entries."""
     n_neg = 0
     for k in range(n):
         y[k] = 0.0
@@ -90,10 +93,12 @@ def _numeric(n, Ap, Ai, Ax, Lp, parent, Li, Lx, D, y, pattern, flag, lnz):
             lnz[i] += 1
         D[k] = d
         if d == 0.0 or not np.isfinite(d):
-            return -1
+            return -1, k
         if d < 0.0:
             n_neg += 1
-    return n_neg
+            if stop_neg:
+                return n_neg, k
+    return n_neg, -1
 
 
 @_jit
@@ -119,14 +124,15 @@ def _solve(n, Lp, Li, Lx, D, perm, b, out):
 
 
 @_jit
-def _lt_solve_unit(n, Lp, Li, Lx, k, out):
-    """``u = L^{-T} e_k`` (the columns of L below the diagonal, unit diagonal)."""
+def _lt_solve_unit(n, Lp, Lend, Li, Lx, k, out):
+    """``u = L^{-T} e_k`` (the columns of L below the diagonal, unit diagonal; column j
+    held in ``Lp[j]:Lend[j]``, which may stop at row k)."""
     for j in range(n):
         out[j] = 0.0
     out[k] = 1.0
     for j in range(k - 1, -1, -1):
         s = 0.0
-        for p in range(Lp[j], Lp[j + 1]):
+        for p in range(Lp[j], Lend[j]):
             s -= Lx[p] * out[Li[p]]
         out[j] = s
     return out
@@ -173,9 +179,17 @@ class LDL:
 
     ``n_neg``: the number of non-positive pivots (Sylvester: the negative eigenvalues of
     ``A``, zero pivots aside), or None if a pivot was exactly zero (then ``failed``).
+
+    ``probe=True`` stops at the first negative pivot (``partial``; ``n_neg`` is then 1, a
+    lower bound): a positive definite matrix is factorised completely and bit for bit as
+    without it, an indefinite one costs only the rows up to its first negative pivot.
+    The solvers ask for it where they only need to know whether ``A`` is positive
+    definite (measured: 40 % of the factorisations of a W = 32 severing run are
+    indefinite).  A partial factor cannot solve; :meth:`negative_direction` still works
+    (the direction of that first negative pivot).
     """
 
-    def __init__(self, A, symbolic: Symbolic):
+    def __init__(self, A, symbolic: Symbolic, probe=False):
         s = self.sym = symbolic
         n = s.n
         Ax = np.ascontiguousarray(A.data[s.src], dtype=float)
@@ -183,12 +197,23 @@ class LDL:
         self.Lx = np.empty(s.nnz_L)
         self.D = np.empty(n)
         work_i = np.empty((3, n), dtype=np.int64)
-        r = _numeric(n, s.Ap, s.Ai, Ax, s.Lp, s.parent, self.Li, self.Lx, self.D,
-                     np.zeros(n), work_i[0], work_i[1], work_i[2])
+        r, k_stop = _numeric(n, s.Ap, s.Ai, Ax, s.Lp, s.parent, self.Li, self.Lx, self.D,
+                             np.zeros(n), work_i[0], work_i[1], work_i[2], bool(probe))
         self.failed = r < 0
         self.n_neg = None if self.failed else int(r)
+        self.partial = (not self.failed) and k_stop >= 0
+        if self.partial:
+            self.k_stop = int(k_stop)
+            self.D[k_stop + 1:] = np.nan
+            self._Lend = s.Lp[:-1] + work_i[2]
+        else:
+            self.k_stop = -1
+            self._Lend = s.Lp[1:]
 
     def solve(self, b):
+        if self.partial:
+            raise RuntimeError("a partial (probe) factorisation of an indefinite matrix "
+                               "cannot solve")
         b = np.ascontiguousarray(b, dtype=float)
         s = self.sym
         return _solve(s.n, s.Lp, self.Li, self.Lx, self.D, s.perm, b, np.empty(s.n))
@@ -199,8 +224,8 @@ class LDL:
         if self.failed or not self.n_neg:
             return None
         s = self.sym
-        k = int(np.argmin(self.D))
-        u = _lt_solve_unit(s.n, s.Lp, self.Li, self.Lx, k, np.empty(s.n))
+        k = self.k_stop if self.partial else int(np.argmin(self.D))
+        u = _lt_solve_unit(s.n, s.Lp, self._Lend, self.Li, self.Lx, k, np.empty(s.n))
         w = np.empty(s.n)
         w[s.perm] = u / self.D[k]  # u^T B u = D_k, so (u/D_k)^T B (u/D_k) = 1/D_k
         return w

@@ -193,8 +193,9 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         t0 = time.perf_counter()
         exact = False
         if kind == "factor":
+            # probe: an indefinite one is replaced by the PSD stand-in below
             P = pc.Factor(add_diag(A, 0.5 * tau), symbolic=stats.get("symbolic"),
-                          backend=backend)
+                          backend=backend, probe=True)
             counts["setups"] += 1
             stats["symbolic"] = P.symbolic
             if P.positive_definite:

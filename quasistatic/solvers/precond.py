@@ -135,11 +135,18 @@ class Factor:
     ``symbolic`` is what an earlier factor of the same (or, for SuperLU, a shrinking)
     sparsity pattern lets this one reuse (``F.symbolic``): SuperLU's minimum-degree
     ordering, or a pool of qdldl solvers.  A stale or mismatched one is ignored.
+
+    ``probe=True``: the caller needs the factor only if ``A`` is positive definite; the
+    ``"ldl"`` backend then stops at the first negative pivot (``partial``: such a factor
+    cannot solve, ``n_neg`` is a lower bound, :meth:`negative_direction` gives that pivot's
+    direction).  Positive definite matrices are factorised exactly as without it; the
+    other backends ignore it.
     """
 
     kind = "factor"
+    partial = False
 
-    def __init__(self, A, symbolic=None, backend=None):
+    def __init__(self, A, symbolic=None, backend=None, probe=False):
         backend = backend or default_backend()
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got backend={backend!r}")
@@ -151,19 +158,20 @@ class Factor:
         self.n = A.shape[0]
         self.failed = False
         if backend == "ldl":
-            self._init_ldl(A.tocsr(), symbolic)
+            self._init_ldl(A.tocsr(), symbolic, probe)
         elif backend == "qdldl":
             self._init_qdldl(A.tocsr(), symbolic)
         else:
             self._init_superlu(A.tocsc(), symbolic)
         self.symmetric = self.n_neg is not None
 
-    def _init_ldl(self, A, sym):
+    def _init_ldl(self, A, sym, probe):
         if not (isinstance(sym, _ldl.Symbolic) and sym.matches(A)):
             sym = _ldl.Symbolic(A, fill_ordering(A)[0])
         self.symbolic = sym
-        F = self._ldl = _ldl.LDL(A, sym)
+        F = self._ldl = _ldl.LDL(A, sym, probe=probe)
         self.failed = F.failed
+        self.partial = F.partial
         self.d = np.full(self.n, np.nan) if F.failed else F.D
         self.n_neg = F.n_neg
         self.nnz = sym.nnz_L + self.n
@@ -218,6 +226,8 @@ class Factor:
     def solve(self, r):
         if self.failed:
             raise RuntimeError("this factorisation failed (zero pivot); it cannot solve")
+        if self.partial:
+            raise RuntimeError("a probe factorisation of an indefinite matrix cannot solve")
         if self.backend == "ldl":
             return self._ldl.solve(r)
         if self.backend == "qdldl":
