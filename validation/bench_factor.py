@@ -9,6 +9,12 @@ CHOLMOD when scikit-sparse is installed, for comparison only), and the ratios to
 
     python validation/bench_factor.py --W 64
     python validation/bench_factor.py --W 128 --state affine
+
+When ``pypardiso`` (MKL PARDISO, a PyPI wheel on x86_64; not a dependency) is installed it
+is timed too, on the same matrix, one MKL thread: symmetric indefinite (``mtype = -2``),
+METIS ordering, no scaling or matching (so that its inertia, ``iparm(22)/(23)``, is the
+inertia of the matrix), Bunch-Kaufman pivoting, pivot perturbation 1e-14 (``iparm(10)``);
+the inertia, the number of perturbed pivots and the residual are printed beside ours.
 """
 from __future__ import annotations
 
@@ -16,6 +22,7 @@ import argparse
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
 import quasistatic as q
 from quasistatic.solvers import relax
@@ -72,9 +79,40 @@ def main(argv=None):
             t_re, C = best(lambda: an.cholesky(Ac), a.repeat)
             t_solve, _ = best(lambda: C(b), a.repeat)
             print(f"  cholmod {mode:10s} numeric {1e3 * t_re:7.2f} ms  solve {1e3 * t_solve:6.3f} ms")
+    _pardiso(A, b, a.repeat)
     if "qdldl" in rows and "superlu" in rows:
         r = [q_ / s_ for q_, s_ in zip(rows["qdldl"], rows["superlu"])]
         print(f"  ratio qdldl/superlu: new {r[0]:.2f}, refactor {r[1]:.2f}, solve {r[2]:.2f}")
+
+
+def _pardiso(A, b, repeat):
+    try:
+        import mkl  # noqa: F401  (mkl-service, if present, to pin one thread)
+        mkl.set_num_threads(1)
+    except ImportError:
+        pass
+    try:
+        from pypardiso.pardiso_wrapper import PyPardisoSolver
+    except ImportError:
+        print("  pardiso: pypardiso not installed (not a dependency; comparison only)")
+        return
+    U = sp.triu(A, format="csr")
+    U.sort_indices()
+    s = PyPardisoSolver(mtype=-2)
+    for k, v in ((2, 2), (10, 14), (11, 0), (13, 0), (21, 1)):
+        s.set_iparm(k, v)
+
+    def phase(ph):
+        s.set_phase(ph)
+        return s._call_pardiso(U, b)
+
+    t_new, _ = best(lambda: phase(12), repeat)
+    t_re, _ = best(lambda: phase(22), repeat)
+    t_solve, z = best(lambda: phase(33), repeat)
+    res = np.linalg.norm(A @ z - b) / np.linalg.norm(b)
+    print(f"  pardiso  new {1e3 * t_new:7.2f} ms  refactor {1e3 * t_re:7.2f} ms  "
+          f"solve {1e3 * t_solve:6.3f} ms  n_neg {s.get_iparm(23)}  perturbed pivots "
+          f"{s.get_iparm(14)}  residual {res:.1e}")
 
 
 if __name__ == "__main__":
