@@ -1,6 +1,8 @@
 """Tests of the relaxation solvers (quasistatic.solvers); self-contained, fast (< 2 min)."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -346,6 +348,27 @@ def test_shifted_indefinite_lm_option_reaches_same_minimum(relaxed):
     assert rs.energy == pytest.approx(rd.energy, rel=1e-8)
 
 
+def test_backtracking_lm_option_reaches_same_minimum_and_backtracks():
+    # backtrack > 0 (shorten an overshooting step along its curve before a new damped
+    # solve; an option, not the default): after cuts of the most tensed bonds of a soft
+    # network, the same verified minima as the default, and the branch is taken
+    n_bt = 0
+    for seed in (1, 2):
+        net = _net(W=12, z=3.4, kappa=1e-5, gamma=0.2, seed=seed)
+        m = net.model()
+        res = relax(m, net.x.ravel(), kappa_continuation=True)
+        for j in np.argsort(-m.tensions(res.x))[:3]:
+            cut = copy.deepcopy(net)
+            cut.x = res.x.reshape(-1, 2).copy()
+            cut.remove_bonds([j])
+            mc = cut.model()
+            rd = relax(mc, cut.x.ravel())
+            rb = relax(mc, cut.x.ravel(), geo_options=dict(backtrack=2))
+            assert rd.success and rb.success
+            assert rb.energy == pytest.approx(rd.energy, rel=1e-10)
+            n_bt += rb.backtracks
+    assert n_bt > 0
+
 def test_weyl_certificate_only_within_the_curvature_tolerance(relaxed):
     # a warm start at the certified minimum with a perturbed model must not inherit the
     # certificate: the gap s_f + ||A_now - A_f|| is checked against tau
@@ -449,3 +472,24 @@ def test_demo_cold_start_reaches_a_minimum():
     r = relax(m, net.x.ravel(), kappa_continuation=True)
     assert r.success, r.message
     assert _fmax(m, r.x) < 1e-10 and check_minimum(m, r.x)["passed"]
+
+
+def test_steihaug_unbounded_negative_curvature_step_is_finite_and_descending():
+    # delta = inf and a direction of negative curvature: the step along it has Euclidean
+    # length max(1, |p|) however the preconditioner scales the soft modes (a unit M-norm
+    # step overflowed at W = 128)
+    import scipy.sparse as sp
+    import warnings
+
+    from quasistatic.solvers.newton import steihaug
+
+    A = sp.diags([1.0, -1e-3, 2.0]).tocsr()
+    g = np.array([1.0, 1e-6, -0.5])
+    for soft in (1.0, 1e10, 1e150):
+        minv = np.array([1.0, soft, 0.5])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            p, info = steihaug(A, g, lambda r: minv * r, np.inf, 1e-12, 10)
+        assert np.all(np.isfinite(p)) and info["exit"] == "negcurv"
+        assert g @ p < 0
+        assert np.linalg.norm(p) < 10.0

@@ -107,11 +107,16 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                 cg_tol_acc=None, lam_jump=None, sticky_psd=None, acc_counts=None, reuse_ratio=None,
                 lam_floor_tau=None, exact_retry=None, shift_tries=None, policy="default",
                 maxstep=0.3, max_reject=12, shrink_min=0.05, accel=True, form="residual",
+                backtrack=0,
                 callback=None, verbose=False, curvature_tol=1e-10):
     """Run LM + geodesic acceleration from ``x`` until ``max|f| < ftol``; see module doc.
 
     ``policy`` ('default' or 'legacy') selects the refactorisation / lambda constants
     (:data:`DEFAULT`, :data:`LEGACY`); any of them can be overridden by keyword.
+    ``backtrack``: on a rejected step (energy up), try up to this many halvings along the
+    step's curve ``x + t p + t^2 a / 2`` (energy evaluations only) before a new damped
+    solve; 0 (default) rejects at once.  Measured (docs/performance.md, session 4): 23 %
+    fewer steps on a full W = 32 c = -50 run, 8 % more on the first 150 events at W = 64.
 
     Returns ``x, E, g, info`` with info = dict(reason in {'ftol', 'maxiter', 'stalled',
     'nonfinite'}).  ``counts`` (nit, cg, setups, nfev, reject, geo) and ``timer`` are
@@ -335,6 +340,23 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                 elif dE <= E_noise(E) and np.all(np.isfinite(gt)) and \
                         np.linalg.norm(gt[free]) < np.linalg.norm(g[free]):
                     accepted = True  # below energy resolution: judge by the gradient
+            t_bt = 1.0
+            for _ in range(backtrack if not accepted and dE > E_noise(E) else 0):
+                # the step overshot along the curve x + t p + t^2 a / 2: shorten it
+                # (energy evaluations only) before paying a new damped solve
+                t_bt *= 0.5
+                xt = x.copy()
+                xt[dofs] += t_bt * p + (0.5 * t_bt * t_bt) * acc
+                es1, eb1 = model.energy_terms(xt)
+                counts["nfev"] += 1
+                dE = float(np.sum(es1 - es0) + np.sum(eb1 - eb0))
+                if np.isfinite(dE) and dE < -E_noise(E):
+                    Et, gt = model.energy_gradient(xt)
+                    counts["nfev"] += 1
+                    accepted = shrunk = True
+                    counts["backtracks"] = counts.get("backtracks", 0) + 1
+                    p, Ap, acc = t_bt * p, t_bt * Ap, (t_bt * t_bt) * acc
+                    break
             timer.add("eval", t0)
         pred = -(float(gr @ p) + 0.5 * float(p @ Ap))
         if verbose:

@@ -71,8 +71,13 @@ def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
         kappa = float(d @ Ad)
         if kappa <= 0.0:
             if not np.isfinite(delta):
-                # unbounded along negative curvature: a unit M-step, capped by the caller
-                s = 1.0 / np.sqrt(dMd) * max(1.0, np.sqrt(pMp))
+                # unbounded along negative curvature: a step of Euclidean length
+                # max(1, |p|), capped per node by the caller.  (A unit step in the M-norm
+                # overflowed at W = 128, where M's softest modes make |d|_2 / |d|_M huge.)
+                dn = float(np.linalg.norm(d))
+                if not (dn > 0.0 and np.isfinite(dn)):
+                    return p, dict(iters=j, exit="breakdown", pMp=pMp)
+                s = max(1.0, float(np.linalg.norm(p))) / dn
             else:
                 s = to_boundary(pMp, pMd, dMd)
             p += s * d
@@ -493,6 +498,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         n_setups=counts["setups"], nfev=counts["nfev"], fire_iters=counts["fire"],
         n_fallbacks=counts["fallbacks"], n_negcurv_steps=counts["negcurv"],
         n_rejected=counts["reject"], n_chord_steps=counts["chord"],
+        backtracks=counts.get("backtracks", 0),
         time=dict(T.t, total=total),
         method_used="fire2+newton" if used_fire else "newton",
         min_check=min_info, state=state, preconditioner=kind)
