@@ -164,7 +164,7 @@ class EnergyModel:
     bonds : (M, 2) int, images : (M, 2) int, l0 : (M,) rest lengths.
     triplets : (T, 3) int nodes (i, j, k); trip_images : (T, 2, 2) int, the image offsets
         of bond i->j and of bond j->k; phi0 : (T,) rest turning angles; lbar : (T,).
-    box : Box (carries gamma); mu, kappa : stiffnesses.  ``kappa == 0`` keeps no triplets.
+    box : Box (carries gamma, or a general deformation gradient F); mu, kappa : stiffnesses.  ``kappa == 0`` keeps no triplets.
     """
 
     n_nodes: int
@@ -467,6 +467,61 @@ class EnergyModel:
             ds = self.trip_dshift.reshape(-1, 4)
             val += np.einsum("ta,tab,tb->", ds, b[2], ds)
         return float(val)
+
+    # -- derivatives with respect to the deformation gradient F of the box --------------
+    # shift = F @ h0 @ n, so d(shift)/dF_ab = e_a (h0 @ n)_b, whatever F is; the components
+    # are flattened row major, k = 2a + b: (xx, xy, yx, yy) (lattice.F_COMPONENTS).  The xy
+    # component is the gamma derivative above (same dshift), computed by other sums.
+    def _ref_shifts(self):
+        s0 = self.box.ref_shifts(self.images)
+        t0 = self.box.ref_shifts(self.trip_images.reshape(-1, 2)).reshape(-1, 2, 2)
+        return s0, t0
+
+    def dshift_F(self):
+        """``d(shift)/dF_k`` for the four components: bonds (4, M, 2), triplets (4, T, 2, 2)."""
+        s0, t0 = self._ref_shifts()
+        ds = np.zeros((4,) + s0.shape)
+        dt = np.zeros((4,) + t0.shape)
+        for a in range(2):
+            for b in range(2):
+                ds[2 * a + b][:, a] = s0[:, b]
+                dt[2 * a + b][..., a] = t0[..., b]
+        return ds, dt
+
+    def dH_dF(self, x) -> np.ndarray:
+        """dH/dF at fixed node positions x, shape (2, 2) (units mu*l0): the first
+        Piola-Kirchhoff stress times the reference area; at a force-balanced state it is
+        also the derivative along the relaxed path."""
+        _, s, _, b = self._terms(x, hessian=False)
+        s0, t0 = self._ref_shifts()
+        P = np.einsum("ma,mb->ab", s[1][:, 0, :], s0)
+        if b is not None:
+            P += np.einsum("tva,tvb->ab", b[1], t0)
+        return P
+
+    def d2H_dF2(self, x) -> np.ndarray:
+        """d2H/dF_k dF_l at fixed node positions x, shape (4, 4), k = 2a + b row major."""
+        _, s, _, b = self._terms(x, hessian=True)
+        s0, t0 = self._ref_shifts()
+        C = np.einsum("mac,mb,md->abcd", s[2], s0, s0)
+        if b is not None:
+            Hb = b[2].reshape(-1, 2, 2, 2, 2)  # (t, v, a, w, c): bond vector v, component a
+            C += np.einsum("tvawc,tvb,twd->abcd", Hb, t0, t0)
+        return C.reshape(4, 4)
+
+    def mixed_gradient_F(self, x) -> np.ndarray:
+        """d(dH/dx)/dF_k at fixed x, shape (4, 2N): minus the affine force per unit of each
+        component of F."""
+        _, s, _, b = self._terms(x, hessian=True)
+        ds, dt = self.dshift_F()
+        out = np.empty((4, self.n_dof))
+        for k in range(4):
+            hs = np.einsum("mab,mb->ma", s[2], ds[k])[:, None, :]
+            out[k] = _assemble_vector(self.bonds, _STRETCH_INC, hs, self.n_dof)
+            if b is not None:
+                hb = np.einsum("tab,tb->ta", b[2], dt[k].reshape(-1, 4)).reshape(-1, 2, 2)
+                out[k] += _assemble_vector(self.triplets, _BEND_INC, hb, self.n_dof)
+        return out
 
     # -- virial -----------------------------------------------------------------------
     def virial(self, x) -> np.ndarray:

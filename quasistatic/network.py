@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .energy import EnergyModel
-from .lattice import Box, Lattice, check_width, triangular_lattice
+from .lattice import Box, Lattice, affine_map, check_deformation, check_width, triangular_lattice
 from .pruning import PruneReport, prune
 
 
@@ -110,6 +110,8 @@ class Network:
     active : (M,) bool, bonds that exist
     gamma : applied simple shear; mu, kappa : stretching and bending stiffness
     x : (N, 2) current node positions (unwrapped; the affine state is ``Box.affine(X)``)
+    F : None (the simple-shear box of ``gamma``, as always) or a (2, 2) deformation gradient
+        of the box (:class:`~quasistatic.lattice.Box`); with ``F``, ``gamma`` is ``F[0, 1]``
     """
 
     lattice: Lattice
@@ -119,8 +121,12 @@ class Network:
     kappa: float = 0.0
     x: np.ndarray = field(default=None)
     info: dict = field(default_factory=dict)
+    F: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.F is not None:
+            self.F = check_deformation(self.F).copy()
+            self.gamma = float(self.F[0, 1])
         check_params(mu=self.mu, kappa=self.kappa, gamma=self.gamma)
         self.active = np.asarray(self.active, dtype=bool)
         if self.x is None:
@@ -135,7 +141,12 @@ class Network:
     # -- derived ------------------------------------------------------------------------
     @property
     def box(self) -> Box:
-        return self.lattice.box(self.gamma)
+        return self.lattice.box(self.gamma, self.F)
+
+    @property
+    def F_matrix(self) -> np.ndarray:
+        """The current deformation gradient (2, 2) (``[[1, gamma], [0, 1]]`` for shear)."""
+        return self.box.F_matrix
 
     @property
     def bonds(self) -> np.ndarray:
@@ -172,7 +183,7 @@ class Network:
     def model(self, gamma: float | None = None) -> EnergyModel:
         """The energy model of the current topology (at ``gamma``, default the network's)."""
         lat = self.lattice
-        box = lat.box(self.gamma if gamma is None else gamma)
+        box = self.box if gamma is None else self.box.with_gamma(gamma)
         act = np.flatnonzero(self.active)
         l0 = np.ones(lat.n_bonds)  # every lattice bond has rest length l0 = 1
         if self.kappa > 0:
@@ -191,7 +202,8 @@ class Network:
 
     def copy(self) -> "Network":
         return Network(self.lattice, self.active.copy(), self.gamma, self.mu, self.kappa,
-                       self.x.copy(), dict(self.info))
+                       self.x.copy(), dict(self.info),
+                       None if self.F is None else self.F.copy())
 
     def set_gamma(self, gamma: float, affine: bool = True) -> None:
         """Change the applied shear; ``affine`` adds the affine increment to the positions."""
@@ -201,6 +213,21 @@ class Network:
             self.x = self.x.copy()
             self.x[:, 0] += dg * self.lattice.X[:, 1]
         self.gamma = float(gamma)
+        if self.F is not None:
+            self.F = self.F.copy()
+            self.F[0, 1] = self.gamma
+
+    def set_deformation(self, F, affine: bool = True) -> None:
+        """Deform the box to the deformation gradient ``F`` (2, 2) (a general box from then
+        on); ``affine`` adds the affine increment ``(F - F_old) @ X`` to the positions, so
+        the non-affine displacement ``x - F @ X`` is kept."""
+        F = check_deformation(F).copy()
+        check_params(gamma=float(F[0, 1]))
+        if affine:
+            dF = F - self.F_matrix
+            self.x = self.x + affine_map(dF, self.lattice.X)
+        self.F = F
+        self.gamma = float(F[0, 1])
 
     def remove_bonds(self, bonds, *, prune_after=True) -> tuple[np.ndarray, PruneReport]:
         """Remove the given bond indices; prune; return (indices pruned with them, report)."""

@@ -16,7 +16,9 @@ Nonaffinity (paper eq. for Gamma)::
     Gamma = < |u - u_affine - <u - u_affine>|^2 > / (l0^2 gamma^2)
 
 over nodes that keep a bond, ``u = x - X`` with ``X`` the unsheared reference positions and
-``u_affine = gamma*Y*ex``; undefined (NaN) at ``gamma = 0``.
+``u_affine = gamma*Y*ex``; undefined (NaN) at ``gamma = 0``.  In a general box (deformation
+gradient ``F``, :mod:`quasistatic.deformation`) ``u_affine = (F - I) X`` and ``gamma^2`` is
+replaced by ``|F - I|^2`` (Frobenius), which is ``gamma^2`` for simple shear.
 """
 from __future__ import annotations
 
@@ -43,6 +45,20 @@ def nonaffinity(x, X, gamma: float, mask=None) -> float:
     return float(np.mean(np.einsum("ij,ij->i", du, du)) / gamma**2)
 
 
+def nonaffinity_F(x, X, F, mask=None) -> float:
+    """Nonaffinity of positions ``x`` (N, 2) in a box deformed by ``F`` (2, 2):
+    ``<|x - F X - mean|^2> / |F - I|^2`` (NaN when ``F = I``)."""
+    F = np.asarray(F, dtype=float)
+    n2 = float(np.sum((F - np.eye(2)) ** 2))
+    if n2 == 0:
+        return float("nan")
+    du = np.reshape(x, (-1, 2)) - X @ F.T
+    if mask is not None:
+        du = du[mask]
+    du = du - du.mean(axis=0)
+    return float(np.mean(np.einsum("ij,ij->i", du, du)) / n2)
+
+
 def observables(model: EnergyModel, x, X) -> dict:
     """All scalar observables of a state, as plain floats (JSON/HDF5 friendly).
 
@@ -64,7 +80,8 @@ def observables(model: EnergyModel, x, X) -> dict:
         sigma_yx=float(sig[1, 0]), sigma_yy=float(sig[1, 1]),
         H_stretch=es, H_bend=eb, H_total=total,
         bend_fraction=(eb / total) if total > 0 else float("nan"),
-        nonaffinity=nonaffinity(x, X, model.gamma, model.used),
+        nonaffinity=(nonaffinity_F(x, X, model.box.F_matrix, model.used)
+                     if model.box.general else nonaffinity(x, X, model.gamma, model.used)),
         z=(2.0 * len(model.bonds) / n_nodes) if n_nodes else 0.0,
         n_bonds=int(len(model.bonds)), n_nodes=int(n_nodes),
         fmax=float(np.max(np.abs(g[model.free]))) if model.free.any() else 0.0,
