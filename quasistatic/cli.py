@@ -28,7 +28,8 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 
 #: SeverParams fields that `quasistatic sever` sets from flags of the same name
 SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
                 "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",
-                "checkpoint_every", "ftol", "method", "preconditioner", "on_fail", "z_convention")
+                "checkpoint_every", "ftol", "method", "preconditioner", "on_fail", "z_convention",
+                "mode")
 
 
 def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
@@ -252,8 +253,13 @@ def cmd_sever(args) -> int:
     rel = res.relaxed()
     last = rel[-1]
     print(f"{len(res.records) - 1} events, stop: {res.stop_reason}")
-    print(f"final: t={last['t']:.4g}  z={last['z']:.4f}  sigma_xy={last['sigma_xy']:.4g}  "
-          f"H_bend/H_total={last['bend_fraction']:.3g}")
+    if res.params.mode == "shear":
+        print(f"final: t={last['t']:.4g}  z={last['z']:.4f}  sigma_xy={last['sigma_xy']:.4g}  "
+              f"H_bend/H_total={last['bend_fraction']:.3g}")
+    else:
+        print(f"final ({res.params.mode}): t={last['t']:.4g}  z={last['z']:.4f}  "
+              f"sigma_mode={last['sigma_mode']:.4g}  F_yy={last['F_yy']:.6g}  "
+              f"H_bend/H_total={last['bend_fraction']:.3g}")
     tm = res.timings
     print("time [s]: " + "  ".join(f"{k}={v:.2f}" for k, v in tm.items()))
     print(f"wrote {args.out}")
@@ -315,6 +321,8 @@ def _shear_locked(args, gammas) -> int:
 
     net = _get_network(args)
     net.set_gamma(0.0, affine=True)
+    if args.mode != "shear":
+        return _deform_locked(args, net, gammas)
     res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
                 preconditioner=args.preconditioner, out=args.out,
                 progress=False if args.quiet else None)
@@ -328,6 +336,33 @@ def _shear_locked(args, gammas) -> int:
 
         for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs",
                             params=dict(W=net.lattice.W, z=round(net.z, 4), kappa=net.kappa)):
+            print(f"wrote {f}")
+    return 0
+
+
+def _deform_locked(args, net, strains) -> int:
+    from .deformation import MODULUS_NAME, check_strain
+    from .shear import deform
+
+    for e in strains:
+        check_strain(args.mode, e, "gamma_min/gamma_max")
+    res = deform(net, args.mode, strains, refine=not args.no_refine, ftol=args.ftol,
+                 method=args.method, preconditioner=args.preconditioner, out=args.out)
+    M = MODULUS_NAME[args.mode]
+    print(f"mode {args.mode}:")
+    print(f"{'strain':>10} {'sigma_mode':>11} {M:>11} {'nu':>7} {'F_yy':>9} {'Hb/Ht':>7} "
+          f"{'dGamma':>10}")
+    for r in res.records:
+        print(f"{r['strain']:10.4g} {r['sigma_mode']:11.4e} {r['modulus']:11.4e} "
+              f"{r['poisson']:7.3f} {r['F_yy']:9.6f} {r['bend_fraction']:7.3f} "
+              f"{r['diff_nonaffinity']:10.4g}")
+    print(f"{len(res.records)} steps ({res.n_refined} refinements); wrote {args.out}")
+    if not args.no_plot:
+        from .plots import plot_shear
+
+        for f in plot_shear(res.records, args.figs or args.out.rsplit(".", 1)[0] + "_figs",
+                            params=dict(W=net.lattice.W, z=round(net.z, 4), kappa=net.kappa,
+                                        mode=args.mode)):
             print(f"wrote {f}")
     return 0
 
@@ -498,7 +533,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--z0", type=float, default=3.6,
                    help="starting connectivity; must lie above the z_c(gamma) of interest "
                         "(default 3.6)")
-    g.add_argument("--gamma", type=float, default=0.2, help="applied shear strain (default 0.2)")
+    g.add_argument("--gamma", type=float, default=0.2,
+                   help="applied strain of the mode: simple shear gamma, or eps of pure, bulk, "
+                        "uniaxial (default 0.2)")
+    g.add_argument("--mode", default="shear", choices=["shear", "pure", "bulk", "uniaxial"],
+                   help="deformation held fixed: simple shear, pure shear (area preserving), "
+                        "bulk dilation, uniaxial extension with zero transverse stress "
+                        "(default shear; docs/theory.md)")
     g.add_argument("--kappa", type=float, default=1e-5,
                    help="bending stiffness kappa/(mu l0^2) (default 1e-5)")
     g.add_argument("--mu", type=float, default=1.0, help="stretching stiffness (default 1)")
@@ -543,6 +584,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "(refined where the modulus changes fast), relaxing at "
                                     "each step; K = dsigma/dgamma from linear response.")
     _network_args(sh, W=32, z=3.3, gamma=0.0, kappa=1e-5)
+    sh.add_argument("--mode", default="shear", choices=["shear", "pure", "bulk", "uniaxial"],
+                    help="deformation: simple shear, pure shear (area preserving), bulk "
+                         "dilation, uniaxial extension with zero transverse stress (default "
+                         "shear); --gamma-min/--gamma-max are then the strain eps of the mode")
     sh.add_argument("--gamma-min", type=float, default=1e-3, help="first strain (default 1e-3)")
     sh.add_argument("--gamma-max", type=float, default=1.0, help="last strain (default 1)")
     sh.add_argument("--steps-per-decade", type=int, default=10, help="default 10")

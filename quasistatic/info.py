@@ -39,7 +39,8 @@ def _run_summary(f) -> dict:
     out = dict(status=json_safe(a.get("status")),
                stop_reason=json_safe(a.get("stop_reason")),
                parameters={k: json_safe(a[k]) for k in ("W", "z0", "gamma", "kappa", "mu", "c",
-                                                        "alpha0", "seed") if k in a})
+                                                        "alpha0", "seed", "mode", "F")
+                           if k in a})
     if ds is None:
         return out
     cols = [c for c in ("t", "z", "n_bonds", "relaxed", "sigma_xy") if c in ds.dtype.names]
@@ -91,12 +92,14 @@ def describe(path) -> dict:
                                                     "kappa", "mu") if k in a}
         elif fmt == "quasistatic.shear":
             rec = f["records"]
-            g = rec.fields("gamma")[()] if len(rec) else np.zeros(0)
+            # a deform() record (any mode) has the strain of its mode instead of gamma
+            col = "strain" if "strain" in rec.dtype.names else "gamma"
+            g = rec.fields(col)[()] if len(rec) else np.zeros(0)
             summary = dict(steps=int(len(rec)), n_refined=json_safe(a.get("n_refined")),
-                           gamma_range=([json_safe(float(g.min())), json_safe(float(g.max()))]
-                                        if len(g) else None),
-                           parameters={k: json_safe(a[k]) for k in ("W", "z", "kappa", "mu")
-                                       if k in a})
+                           **{f"{col}_range": ([json_safe(float(g.min())),
+                                                json_safe(float(g.max()))] if len(g) else None)},
+                           parameters={k: json_safe(a[k]) for k in ("W", "z", "kappa", "mu",
+                                                                    "mode", "F") if k in a})
         elif fmt == "quasistatic.sweep_summary":
             grid = f["grid"][()]
             summary = dict(protocol=json_safe(a.get("protocol")), axis=json_safe(a.get("axis")),

@@ -18,7 +18,10 @@ Network layout (one HDF5 group, by default the file root; see docs/io.md)::
     triplet_images        (T, 2, 2) int64  images of bond i->j and of bond j->k
     triplet_lbar          (T,)   float64   (l0_ij + l0_jk)/2
     triplet_phi0          (T,)   float64   rest turning angle (0 = straight)
-    box                   (2, 2) float64   h = [[Lx, gamma*Ly], [0, Ly]]
+    box                   (2, 2) float64   h = [[Lx, gamma*Ly], [0, Ly]]  (in general h = F @ h0)
+
+A network in a general box (deformation gradient ``F``) also has the attribute ``F`` (2, 2)
+float64; without it the box is the simple-shear box of ``gamma``.
 
 Everything another code needs to recompute the energy is in the arrays; ``lattice_active``
 lets :func:`load_network` rebuild the exact :class:`~quasistatic.network.Network`.
@@ -86,6 +89,10 @@ def write_network(group: h5py.Group, net: Network) -> None:
                             Lx=m.box.Lx, Ly=m.box.Ly, gamma=net.gamma, mu=net.mu,
                             kappa=net.kappa, z=net.z, n_bonds=net.n_bonds,
                             n_nodes=net.n_nodes, **generation_attrs(net)))
+    if net.F is not None:
+        group.attrs["F"] = np.asarray(net.F, dtype=float)
+    elif "F" in group.attrs:
+        del group.attrs["F"]
 
 
 #: the generation record of :func:`quasistatic.make_network` kept with every network
@@ -109,7 +116,8 @@ def read_network(group: h5py.Group) -> Network:
     lat = triangular_lattice(int(a["W"]))
     active = np.asarray(group["lattice_active"][()], dtype=bool)
     net = Network(lat, active, gamma=float(a["gamma"]), mu=float(a["mu"]),
-                  kappa=float(a["kappa"]), x=np.asarray(group["positions"][()], dtype=float))
+                  kappa=float(a["kappa"]), x=np.asarray(group["positions"][()], dtype=float),
+                  F=np.asarray(a["F"], dtype=float) if "F" in a else None)
     for k in GENERATION_KEYS:  # files written before the convention was recorded lack them
         if k in a:
             v = a[k]
@@ -305,13 +313,15 @@ RUN_FORMAT = "quasistatic.sever"
 #: parameters a resumed run must share with the stored one (stop conditions may change)
 RESUME_KEYS = ("W", "z0", "gamma", "kappa", "mu", "c", "alpha0", "seed", "ftol", "method",
                "preconditioner", "record_every", "record_dz", "checkpoint_every",
-               "snapshot_every", "z_convention")
+               "snapshot_every", "z_convention", "mode")
 
 
 def _plain(v):
     """An HDF5 attribute as a plain Python value (str, int, float, bool)."""
     if isinstance(v, bytes):
         return v.decode()
+    if isinstance(v, np.ndarray) and v.size != 1:  # e.g. the deformation gradient F
+        return v.tolist()
     return v.item() if hasattr(v, "item") else v
 
 
@@ -377,6 +387,7 @@ class RunFile:
         stored = read_run_params(self.path, "resume")
         # runs recorded before z_convention existed used the "pruned" count
         stored.setdefault("z_convention", "pruned")
+        stored.setdefault("mode", "shear")  # runs recorded before the modes existed
         mine = self.params.to_dict()
         for k in RESUME_KEYS:
             if k not in stored:
@@ -399,6 +410,8 @@ class RunFile:
             net = read_network(f["network0"])
             net.active = ck["active"][()].astype(bool)
             net.x = ck["positions"][()]
+            if "F" in ck.attrs:  # uniaxial: the relaxed transverse stretch at the checkpoint
+                net.F = np.asarray(ck.attrs["F"], dtype=float)
             rng = np.random.default_rng()
             rng.bit_generator.state = json.loads(ck.attrs["rng_state"])
             t = float(ck.attrs["t"])
@@ -415,6 +428,9 @@ class RunFile:
         f.attrs.update(attrs)
         f.attrs.update(format=RUN_FORMAT, format_version=2, package_version=__version__,
                        status="running", stop_reason="")
+        # the strain tensor: the deformation gradient of the box at the start (uniaxial:
+        # F_yy relaxes, per row in the column F_yy)
+        f.attrs["F"] = np.asarray(net.F_matrix, dtype=float)
         write_network(f.create_group("network0"), net)
         ev = f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
                               dtype=RECORD_DTYPE)
@@ -506,6 +522,8 @@ class RunFile:
             ck = f.create_group("checkpoint")
             ck["positions"] = runner.net.x
             ck["active"] = runner.net.active
+            if runner.net.F is not None:
+                ck.attrs["F"] = np.asarray(runner.net.F, dtype=float)
             ck.attrs.update(t=runner.t, log_t=runner.log_t, event=runner.event,
                             n_rows=len(rows),
                             rng_state=json.dumps(runner.rng.bit_generator.state))
@@ -581,7 +599,11 @@ def write_shear(path, result, options: dict) -> None:
     check_output_path(path, "out")
     net = result.network
     tmp = tmp_name(path)
-    attrs = {**options, **dict(format=SHEAR_FORMAT, format_version=1,
+    general = "strain" in result.records.dtype.names  # a deform() result
+    mode = getattr(result, "mode", "shear")
+    # the mode and the strain tensor (deformation gradient) at the last step
+    attrs = {**options, **dict(format=SHEAR_FORMAT, format_version=1, mode=mode,
+                               F=np.asarray(net.F_matrix, dtype=float),
                                package_version=__version__, W=net.lattice.W, z=net.z,
                                kappa=net.kappa, mu=net.mu, n_refined=result.n_refined,
                                **generation_attrs(net))}
@@ -590,13 +612,15 @@ def write_shear(path, result, options: dict) -> None:
             f.attrs.update(attrs)
             ds = f.create_dataset("records", data=result.records, maxshape=(None,),
                                   chunks=True)
-            from .shear import SHEAR_COLUMNS
+            from .shear import MODE_COLUMNS, SHEAR_COLUMNS
 
+            cols = MODE_COLUMNS if general else SHEAR_COLUMNS
             # per column (JSON, as compound columns cannot carry attributes themselves)
-            ds.attrs["description"] = "one row per strain step of the incremental shear"
-            ds.attrs["units"] = json.dumps({k: v[0] for k, v in SHEAR_COLUMNS.items()})
-            ds.attrs["column_descriptions"] = json.dumps({k: v[1]
-                                                          for k, v in SHEAR_COLUMNS.items()})
+            ds.attrs["description"] = ("one row per strain step of the incremental shear"
+                                       if not general else "one row per strain step of the "
+                                       f"incremental {mode} deformation")
+            ds.attrs["units"] = json.dumps({k: v[0] for k, v in cols.items()})
+            ds.attrs["column_descriptions"] = json.dumps({k: v[1] for k, v in cols.items()})
             write_network(f.create_group("network"), net)
         os.replace(tmp, path)
     finally:

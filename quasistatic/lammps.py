@@ -164,10 +164,15 @@ def export_lammps(net: Network, prefix, *, angle: str = "exact", minimize: str =
     # wrap positions into the triclinic cell with integer image flags (exact unwrapping:
     # LAMMPS's x + ix*a + iy*b is the package's position)
     h = box.h
+    if h[1, 0] != 0.0:
+        raise ValueError("export_lammps: the box has F_yx != 0, which a LAMMPS triclinic box "
+                         "(upper triangular) cannot represent; rotate it or use F_yx = 0")
     frac = x @ np.linalg.inv(h).T
     img = np.floor(frac).astype(int)
     xw = x - img @ h.T
-    xy = box.gamma * box.Ly
+    # a general box (deformation gradient F, F_yx = 0): LAMMPS's lengths are those of h
+    xy = box.gamma * box.Ly if not box.general else h[0, 1]
+    lx, ly = (box.Lx, box.Ly) if not box.general else (h[0, 0], h[1, 1])
     T = len(m.triplets)
     bK, btype = np.unique(np.stack([m.mu / (2 * m.l0), m.l0], 1), axis=0, return_inverse=True)
     btype = btype.ravel()
@@ -180,7 +185,7 @@ def export_lammps(net: Network, prefix, *, angle: str = "exact", minimize: str =
     lines = [f"LAMMPS data file written by quasistatic {__version__} (units lj: l0, mu*l0)",
              "", f"{used.sum()} atoms", f"{len(m.bonds)} bonds", f"{n_angles} angles", "",
              "1 atom types", f"{len(bK)} bond types", f"{n_atypes} angle types", "",
-             f"0.0 {_fmt(box.Lx)} xlo xhi", f"0.0 {_fmt(box.Ly)} ylo yhi", "-0.5 0.5 zlo zhi",
+             f"0.0 {_fmt(lx)} xlo xhi", f"0.0 {_fmt(ly)} ylo yhi", "-0.5 0.5 zlo zhi",
              f"{_fmt(xy)} 0.0 0.0 xy xz yz", "", "Masses", "", "1 1.0", "",
              "Atoms # angle", ""]
     for n in np.flatnonzero(used):

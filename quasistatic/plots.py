@@ -126,7 +126,8 @@ def tex_number(v) -> str:
 
 def param_title(p: dict, *, keys=("W", "kappa", "gamma", "c"), extra: str = "") -> str:
     """``W = 32, kappa = 1e-05, gamma = 0.2, c = -50 [1/mu]`` in mathtext, from a dict."""
-    sym = {"W": "W", "kappa": r"\kappa", "gamma": r"\gamma", "c": "c", "z0": "z_0",
+    sym = {"W": "W", "kappa": r"\kappa", "gamma": r"\gamma", "eps": r"\epsilon", "c": "c",
+           "z0": "z_0",
            "z": "z", "mu": r"\mu", "seed": r"\mathrm{seed}"}
     unit = {"c": r" [$1/\mu$]", "kappa": r" [$\mu\ell_0^2$]"}
     parts = []
@@ -182,7 +183,7 @@ def _save(plt, fig, out_dir, name, files):
 
 
 def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None = None,
-              title: str = "") -> list[str]:
+              title: str = "", stress: str = "sigma_xy") -> list[str]:
     """Write the paper's panels for one or more runs.
 
     Parameters
@@ -192,28 +193,32 @@ def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None 
     out_dir : directory for the PNG files (created).
     z_c : draw the expected transition connectivity as a vertical line.
     title : figure title (e.g. :func:`param_title` of the run's parameters).
+    stress : the stress column drawn (``"sigma_mode"`` for a run under another mode than
+        simple shear: its generalized stress).
 
     Returns the list of files written.
     """
     plt = _plt()
     os.makedirs(out_dir, exist_ok=True)
     files = []
+    ylab = LABELS["sigma_xy"] if stress == "sigma_xy" else \
+        r"$s = A_0^{-1}\,\mathrm{d}H/\mathrm{d}\epsilon$ [$\mu/\ell_0$]"
     collapse_kw = dict(color="0.4", ls=":", lw=1.2)
-    top = _top([spanning(ev)["sigma_xy"] for _, ev in runs])
+    top = _top([spanning(ev)[stress] for _, ev in runs])
 
     fig, ax = plt.subplots(2, 1, figsize=(5.5, 6.5), sharex=True, layout="constrained")
     for label, ev in runs:
         r = spanning(ev)
-        ok = above_floor(r["sigma_xy"], top=top)
-        line, = ax[0].plot(r["t"][ok], r["sigma_xy"][ok], label=label)
+        ok = above_floor(r[stress], top=top)
+        line, = ax[0].plot(r["t"][ok], r[stress][ok], label=label)
         live = ~collapse_mask(ev)
         ax[1].plot(ev["t"][live], ev["z"][live], color=line.get_color())
         cp = collapse_point(ev)
         if cp is not None:
             for a in ax:
                 a.axvline(cp["t"], **collapse_kw, label="collapse: nothing spans the box")
-    floor_line(ax[0], top, [spanning(ev)["sigma_xy"] for _, ev in runs])
-    ax[0].set_ylabel(LABELS["sigma_xy"])
+    floor_line(ax[0], top, [spanning(ev)[stress] for _, ev in runs])
+    ax[0].set_ylabel(ylab)
     ax[0].set_yscale("log")
     ax[1].set_ylabel(LABELS["z"])
     ax[1].set_xlabel(LABELS["t"])
@@ -225,8 +230,8 @@ def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None 
     fig, ax = plt.subplots(3, 1, figsize=(5.5, 8.5), sharex=True, layout="constrained")
     for label, ev in runs:
         r = spanning(ev)
-        ok = above_floor(r["sigma_xy"], top=top)
-        line, = ax[0].plot(r["z"][ok], r["sigma_xy"][ok], ".-", ms=2, label=label)
+        ok = above_floor(r[stress], top=top)
+        line, = ax[0].plot(r["z"][ok], r[stress][ok], ".-", ms=2, label=label)
         ax[1].plot(r["z"], r["bend_fraction"], ".-", ms=2, color=line.get_color())
         okg = above_floor(r["nonaffinity"])
         ax[2].plot(r["z"][okg], r["nonaffinity"][okg], ".-", ms=2, color=line.get_color())
@@ -235,8 +240,8 @@ def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None 
             for a in ax:
                 a.axvline(cp["z"], **collapse_kw,
                           label="collapse after this $z$: nothing spans the box")
-    floor_line(ax[0], top, [spanning(ev)["sigma_xy"] for _, ev in runs])
-    ax[0].set_ylabel(LABELS["sigma_xy"])
+    floor_line(ax[0], top, [spanning(ev)[stress] for _, ev in runs])
+    ax[0].set_ylabel(ylab)
     ax[0].set_yscale("log")
     ax[1].set_ylabel(LABELS["bend_fraction"])
     ax[1].set_ylim(-0.03, 1.03)
@@ -273,9 +278,16 @@ def plot_run_file(path, out_dir=None, z_c=None) -> list[str]:
     p = p if isinstance(p, dict) else p.to_dict()
     if out_dir is None:
         out_dir = os.path.splitext(os.fspath(path))[0] + "_figs"
-    title = param_title(p, extra=f"seed {p.get('seed')}")
-    return plot_runs([(f"$c = {p['c']:g}$", _records_of(run))], out_dir, z_c=z_c,
-                     title=title)
+    mode = p.get("mode", "shear") or "shear"
+    # the mode names the strain: gamma for simple shear, eps for the others
+    keys = ("W", "kappa", "gamma", "c") if mode == "shear" else ("W", "kappa", "eps", "c")
+    q = dict(p, eps=p.get("gamma"))
+    title = param_title(q, keys=keys, extra=f"mode {mode}, seed {p.get('seed')}")
+    rec = _records_of(run)
+    stress = "sigma_xy" if mode == "shear" or "sigma_mode" not in rec.dtype.names \
+        else "sigma_mode"
+    return plot_runs([(f"$c = {p['c']:g}$", rec)], out_dir, z_c=z_c, title=title,
+                     stress=stress)
 
 
 def plot_shear(records, out_dir, params: dict | None = None) -> list[str]:
@@ -286,13 +298,16 @@ def plot_shear(records, out_dir, params: dict | None = None) -> list[str]:
     """
     plt = _plt()
     os.makedirs(out_dir, exist_ok=True)
+    general = "strain" in records.dtype.names  # a deform() record (any mode)
+    mode = (params or {}).get("mode", "shear") if general else "shear"
     fig, ax = plt.subplots(4, 1, figsize=(5.5, 9.5), sharex=True, layout="constrained")
-    g = records["gamma"]
-    s = np.abs(records["sigma_xy"])
+    g = records["strain" if general else "gamma"]
+    s = np.abs(records["sigma_mode" if general else "sigma_xy"])
     ok = above_floor(s)
     ax[0].loglog(g[ok], s[ok], ".-")
-    ax[0].set_ylabel(LABELS["abs_sigma_xy"])
-    K = np.asarray(records["K"], dtype=float)
+    ax[0].set_ylabel(LABELS["abs_sigma_xy"] if not general else
+                     r"$|s|$, $s = A_0^{-1}\,\mathrm{d}H/\mathrm{d}\epsilon$ [$\mu/\ell_0$]")
+    K = np.asarray(records["modulus" if general else "K"], dtype=float)
     ok = above_floor(np.abs(K))
     ax[1].loglog(g[ok], np.abs(K[ok]), "-", color="C0", lw=0.8)
     pos, neg = ok & (K > 0), ok & (K < 0)
@@ -300,7 +315,13 @@ def plot_shear(records, out_dir, params: dict | None = None) -> list[str]:
     if neg.any():
         ax[1].plot(g[neg], -K[neg], "o", mfc="none", color="C3", ms=4,
                    label=r"$K < 0$ (shown: $|K|$)")
-    ax[1].set_ylabel(r"$|K|$, $K = \mathrm{d}\sigma_{xy}/\mathrm{d}\gamma$ [$\mu/\ell_0$]")
+    if general:
+        from .deformation import MODULUS_NAME
+
+        ax[1].set_ylabel(f"|{MODULUS_NAME.get(mode, 'M')}| (modulus of the mode) "
+                         r"[$\mu/\ell_0$]")
+    else:
+        ax[1].set_ylabel(r"$|K|$, $K = \mathrm{d}\sigma_{xy}/\mathrm{d}\gamma$ [$\mu/\ell_0$]")
     ax[2].semilogx(g, records["bend_fraction"], ".-")
     ax[2].set_ylabel(LABELS["bend_fraction"])
     ax[2].set_ylim(-0.03, 1.03)
@@ -308,11 +329,13 @@ def plot_shear(records, out_dir, params: dict | None = None) -> list[str]:
     ok = above_floor(d)
     ax[3].loglog(g[ok], d[ok], ".-")
     ax[3].set_ylabel(LABELS["diff_nonaffinity"])
-    ax[3].set_xlabel(LABELS["gamma"])
-    fig.suptitle("incremental shear" + (": " + param_title(params, keys=("W", "z", "kappa"))
-                                        if params else ""), fontsize="medium")
+    ax[3].set_xlabel(LABELS["gamma"] if not general else
+                     rf"$\epsilon$ (strain of the {mode} mode)")
+    what = "incremental shear" if not general else f"incremental deformation, mode {mode}"
+    fig.suptitle(what + (": " + param_title(params, keys=("W", "z", "kappa"))
+                         if params else ""), fontsize="medium")
     _outside_legend(fig, ax)
-    f = os.path.join(out_dir, "shear.png")
+    f = os.path.join(out_dir, "shear.png" if not general else f"{mode}.png")
     fig.savefig(f, dpi=120)
     plt.close(fig)
     return [f]

@@ -47,6 +47,10 @@ COLUMNS = [
      "natural log of dt, exact also where dt underflows to 0 (-inf in row 0)"),
     ("log_t", "f8", "ln(1/alpha0)",
      "natural log of t, exact also where t underflows to 0 (-inf in row 0)"),
+    ("sigma_mode", "f8", "mu/l0",
+     "generalized stress (1/A0) dH/deps of the run's mode (shear: sigma_xy)"),
+    ("F_yy", "f8", "1",
+     "deformation gradient F_yy of the box (uniaxial: the relaxed transverse stretch)"),
 ]
 
 RECORD_FIELDS = [(name, typ) for name, typ, _, _ in COLUMNS]
@@ -56,7 +60,7 @@ UNITS = {name: unit for name, _, unit, _ in COLUMNS}
 DESCRIPTIONS = {name: text for name, _, _, text in COLUMNS}
 #: the columns that hold the mechanics of a relaxed state (NaN where ``relaxed == 0``)
 MECHANICS = ["sigma_xx", "sigma_xy", "sigma_yx", "sigma_yy", "H_stretch", "H_bend",
-             "H_total", "bend_fraction", "nonaffinity", "fmax"]
+             "H_total", "bend_fraction", "nonaffinity", "fmax", "sigma_mode", "F_yy"]
 #: wall-clock columns: they differ between two runs of the same events
 TIMING_COLUMNS = ("relax_time", "prune_time")
 

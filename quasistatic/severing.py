@@ -109,14 +109,18 @@ class SeverParams:
     """All parameters of a severing run (stored as HDF5 attributes).
 
     Network: ``W`` (even, in [4, 2048]), ``z0`` starting connectivity in (0, 6] (must lie
-    above the ``z_c(gamma)`` of interest), ``gamma`` (|gamma| <= 100), ``kappa`` (units
+    above the ``z_c(gamma)`` of interest), ``gamma`` (|gamma| <= 100) the applied strain of
+    the deformation ``mode`` (``"shear"``, the default: simple shear gamma; ``"pure"``,
+    ``"bulk"``, ``"uniaxial"``: the strain eps of :func:`quasistatic.deformation.
+    deformation_gradient`, eps > -1; uniaxial relaxes the transverse stress to zero at every
+    relaxation), ``kappa`` (units
     mu*l0^2), ``mu``, ``seed`` (integer in [0, 2**63 - 1]); ``z_convention`` where ``z0`` is
     counted (``"pruned"``: on the simulated network; ``"diluted"``: the literature's, before
     pruning; see :func:`~quasistatic.make_network`).  The ``z`` of the records is always that
     of the simulated (pruned) network.
     Kinetics: ``c`` feedback (1/mu), ``alpha0`` in [1e-100, 1e100] bare rate.
-    Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when sigma_xy falls
-    below it; checked at relaxed records), or nothing left that spans the box.
+    Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when the mode's stress,
+    sigma_xy for shear, falls below it; checked at relaxed records), or nothing left that spans the box.
     Records (only used when ``c == 0``; otherwise every event is relaxed and recorded):
     ``record_every`` events and/or ``record_dz`` drop in z, whichever comes first.
     Solver: ``ftol`` (max |force|), ``method``, ``preconditioner``; ``on_fail`` is
@@ -146,6 +150,7 @@ class SeverParams:
     snapshot_every: int = 0
     checkpoint_every: int = 25
     z_convention: str = "pruned"
+    mode: str = "shear"
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
@@ -160,6 +165,11 @@ class SeverParams:
         self.W = _integer("W", self.W, 4)
         check_params(W=self.W, mu=self.mu, kappa=self.kappa, gamma=self.gamma,
                      z_convention=self.z_convention)
+        from .deformation import check_mode, check_strain
+
+        check_mode(self.mode)
+        if self.mode != "shear":
+            check_strain(self.mode, self.gamma, "gamma")
         if not (math.isfinite(self.z0) and 0 < self.z0 <= 6):
             raise ValueError(f"z0 must lie in (0, 6], got z0={self.z0}")
         check_seed(self.seed)
@@ -261,7 +271,8 @@ class SeverResult:
 
     def __repr__(self) -> str:  # a summary, not the arrays
         p = self.params
-        return (f"SeverResult(W={p.W}, gamma={p.gamma:g}, kappa={p.kappa:g}, c={p.c:g}, "
+        mode = "" if p.mode == "shear" else f"mode={p.mode}, "
+        return (f"SeverResult(W={p.W}, {mode}gamma={p.gamma:g}, kappa={p.kappa:g}, c={p.c:g}, "
                 f"{len(self.records) - 1} events, stop={self.stop_reason!r}, "
                 f"path={self.path!r})")
 
@@ -298,18 +309,37 @@ class _Runner:
         """
         p, net = self.p, self.net
         t0 = time.perf_counter()
-        self.model = m = net.model()
         opts = dict(kappa_continuation=True) if (cold and p.method == "newton"
                                                   and p.kappa > 0) else {}
-        res = self._relax(m, net.x.ravel(), ftol=p.ftol, method=p.method,
-                          preconditioner=p.preconditioner, state=self.solver_state, **opts)
-        if not res.success and not opts and p.method == "newton" and p.kappa > 0:
-            # a hard rearrangement: retry once from the same start by kappa continuation
-            res2 = self._relax(m, net.x.ravel(), ftol=p.ftol, method=p.method,
-                               preconditioner=p.preconditioner, kappa_continuation=True)
-            if res2.success or res2.fmax < res.fmax:
-                res2.method_used = f"{res2.method_used}+retry"
-                res = res2
+
+        def one(m, x0):
+            res = self._relax(m, x0, ftol=p.ftol, method=p.method,
+                              preconditioner=p.preconditioner, state=self.solver_state, **opts)
+            if not res.success and not opts and p.method == "newton" and p.kappa > 0:
+                # a hard rearrangement: retry once from the same start by kappa continuation
+                res2 = self._relax(m, x0, ftol=p.ftol, method=p.method,
+                                   preconditioner=p.preconditioner, kappa_continuation=True)
+                if res2.success or res2.fmax < res.fmax:
+                    res2.method_used = f"{res2.method_used}+retry"
+                    res = res2
+            return res
+
+        if p.mode == "uniaxial":
+            from .deformation import relax_transverse
+
+            def counted(m, x0):
+                r = one(m, x0)
+                self.solver_state = getattr(r, "state", None)
+                return r
+
+            res, m, n_outer, ok = relax_transverse(net, p.gamma, counted)
+            self.model = m
+            if res.success and not ok:  # the transverse stress did not vanish
+                res.success = False
+                res.message = f"transverse stress not relaxed in {n_outer} iterations"
+        else:
+            self.model = m = net.model()
+            res = one(m, net.x.ravel())
         self.solver_state = getattr(res, "state", None)
         dt = time.perf_counter() - t0
         self.timings["relax"] += dt
@@ -324,6 +354,13 @@ class _Runner:
         net.x = res.x.reshape(-1, 2).copy()
         self.tau = m.tensions(res.x)
         obs = observables(m, res.x, net.lattice.X)
+        if p.mode == "shear":
+            obs["sigma_mode"] = obs["sigma_xy"]
+        else:
+            from .deformation import mode_stress
+
+            obs["sigma_mode"] = mode_stress(m, res.x, p.mode, p.gamma)
+        obs["F_yy"] = float(m.box.F_matrix[1, 1])
         obs.update(relaxed=1, converged=int(bool(res.success)), nit=int(res.nit),
                    cg_iters=int(getattr(res, "cg_iters", 0)), solver=res.method_used,
                    relax_time=dt)
@@ -357,8 +394,9 @@ def _stop_reason(p: SeverParams, r: _Runner, last: dict) -> str | None:
         return f"t >= t_max ({r.t:.4g} >= {p.t_max})"
     if r.event >= p.max_events:
         return f"max_events reached ({p.max_events})"
-    if last.get("relaxed") and last.get("sigma_xy", math.inf) < p.sigma_min:
-        return f"sigma_xy below sigma_min ({last['sigma_xy']:.3g} < {p.sigma_min})"
+    key = "sigma_xy" if p.mode == "shear" else "sigma_mode"
+    if last.get("relaxed") and last.get(key, math.inf) < p.sigma_min:
+        return f"{key} below sigma_min ({last[key]:.3g} < {p.sigma_min})"
     return None
 
 
@@ -377,6 +415,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     if unknown:
         raise TypeError(f"sever: unknown parameter(s) {', '.join(unknown)}")
     stored = read_run_params(out, "resume")
+    stored.setdefault("mode", "shear")  # runs recorded before the modes existed
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
@@ -513,8 +552,13 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
     else:
         ss = np.random.SeedSequence(p.seed)
         net_ss, ev_ss = ss.spawn(2)
-        net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu, gamma=p.gamma,
+        net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu,
+                           gamma=p.gamma if p.mode == "shear" else 0.0,
                            rng=np.random.default_rng(net_ss), z_convention=p.z_convention)
+        if p.mode != "shear":
+            from .deformation import deformation_gradient
+
+            net.set_deformation(deformation_gradient(p.mode, p.gamma), affine=True)
         if net.n_bonds == 0:
             raise ValueError(f"z0={p.z0} leaves no bond after pruning (W={p.W}, seed={p.seed}):"
                              f" every node of a pruned network has >= 2 bonds, so z0 must be"
@@ -539,7 +583,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
         interrupted()
 
     bar = _progress(p, r, progress)
-    sigma_shown = next((row.get("sigma_xy", np.nan) for row in reversed(rows)
+    sigma_shown = next((row.get("sigma_mode", np.nan) for row in reversed(rows)
                         if row.get("relaxed")), np.nan)
     # z of the last relaxed record: the c = 0 record schedule continues from it on resume
     z_last_record = next((row["z"] for row in reversed(rows) if row.get("relaxed")), r.net.z)
@@ -578,7 +622,8 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             if must_relax and r.net.n_bonds == 0:
                 # nothing left: the stress has dropped to exactly zero
                 row.update({k: 0.0 for k in MECHANICS}, nonaffinity=np.nan,
-                           bend_fraction=np.nan, relaxed=1, converged=1, solver="none")
+                           bend_fraction=np.nan, relaxed=1, converged=1, solver="none",
+                           F_yy=float(r.net.F_matrix[1, 1]))
             elif must_relax:
                 try:
                     row.update(r.relax())
@@ -602,7 +647,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             if bar is not None:
                 bar.update(1)
                 if row.get("relaxed"):
-                    sigma_shown = row.get("sigma_xy", np.nan)
+                    sigma_shown = row.get("sigma_mode", np.nan)
                 # with c = 0 most rows are not relaxed: show the last relaxed stress
                 bar.set_postfix(z=f"{row['z']:.3f}", sigma_xy=f"{sigma_shown:.3g}",
                                 refresh=False)

@@ -128,7 +128,7 @@ class ShearResult:
     n_refined: int = 0
 
     def __repr__(self) -> str:
-        g = self.records["gamma"]
+        g = self.records["strain" if "strain" in self.records.dtype.names else "gamma"]
         span = f"gamma {g[0]:.3g}..{g[-1]:.3g}, " if len(g) else ""
         return (f"ShearResult({len(self.records)} steps, {span}{self.n_refined} refined, "
                 f"network={self.network!r})")
@@ -233,6 +233,178 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
 
         write_shear(out, result, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
                                       ftol=ftol, method=method, preconditioner=preconditioner))
+    return result
+
+
+# ---------------------------------------------------------------------------------------
+# the general modes: pure shear, bulk dilation, uniaxial extension (and shear in a general box)
+# ---------------------------------------------------------------------------------------
+MODE_COLUMNS = {
+    "strain": ("1", "applied strain eps of the mode (F(eps): docs/theory.md)"),
+    "F_xx": ("1", "deformation gradient F_xx of the box"),
+    "F_xy": ("1", "deformation gradient F_xy (simple shear gamma)"),
+    "F_yx": ("1", "deformation gradient F_yx"),
+    "F_yy": ("1", "deformation gradient F_yy (uniaxial: the relaxed transverse stretch)"),
+    "sigma_xx": ("mu/l0", "Cauchy stress xx at the minimum (current area)"),
+    "sigma_xy": ("mu/l0", "Cauchy stress xy at the minimum"),
+    "sigma_yx": ("mu/l0", "Cauchy stress yx at the minimum"),
+    "sigma_yy": ("mu/l0", "Cauchy stress yy at the minimum"),
+    "sigma_mode": ("mu/l0", "generalized stress (1/A0) dH/deps of the mode"),
+    "modulus": ("mu/l0", "modulus of the mode from linear response: G (shear, pure), "
+                         "B (bulk), E (uniaxial); (1/A0) d2H/deps2 / (1, 4, 4, 1)"),
+    "poisson": ("1", "differential Poisson ratio -d ln F_yy / d ln F_xx (uniaxial; else NaN)"),
+    "H_stretch": ("mu*l0", "stretching energy"),
+    "H_bend": ("mu*l0", "bending energy"),
+    "H_total": ("mu*l0", "total energy"),
+    "bend_fraction": ("1", "H_bend / H_total"),
+    "nonaffinity": ("1", "nonaffinity <|x - F X - mean|^2> / |F - I|^2"),
+    "diff_nonaffinity": ("1", "differential nonaffinity <|dx/deps - F' X - mean|^2>"),
+    "fmax": ("mu", "largest force component left by the relaxation"),
+    "converged": ("1", "1 if the relaxation (and the transverse stress) converged"),
+    "nit": ("1", "solver iterations (summed over the transverse iterations)"),
+    "outer_iters": ("1", "relaxations at this strain (uniaxial transverse Newton loop; else 1)"),
+    "lr_cg_iters": ("1", "CG iterations of the linear response"),
+    "relax_time": ("s", "wall time of the relaxation(s)"),
+    "cpu_time": ("s", "CPU time of the step (relaxations and linear response)"),
+    "z": ("1", "connectivity"),
+}
+_MODE_TYPES = {"converged": "i1", "nit": "i8", "outer_iters": "i8", "lr_cg_iters": "i8"}
+MODE_DTYPE = np.dtype([(k, _MODE_TYPES.get(k, "f8")) for k in MODE_COLUMNS])
+
+
+def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max=1.0,
+           steps_per_decade=10, refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10,
+           method="newton", preconditioner="auto", on_fail="raise", callback=None,
+           out=None) -> ShearResult:
+    """Quasi-static deformation of ``net`` along ``mode`` (:data:`deformation.MODES`).
+
+    As :func:`shear` (same schedule, warm starts with the affine increment, refinement where
+    the modulus changes by more than ``refine_factor``), in a general box ``F(eps)``
+    (:func:`deformation.deformation_gradient`); ``mode="shear"`` is simple shear through
+    the general box (the positions, stresses and energies are those of :func:`shear` bit for
+    bit; the modulus agrees to the solver tolerance).  ``uniaxial`` relaxes the transverse
+    stretch at every strain (:func:`deformation.relax_transverse`), warm-started by the
+    previous step's ``d lam/d eps``.
+
+    Returns a :class:`ShearResult` whose records have :data:`MODE_DTYPE`.
+    """
+    from .deformation import (check_mode, check_strain, deformation_gradient, mode_response,
+                              mode_stress, relax_transverse)
+    from .solvers import relax
+
+    check_mode(mode)
+    if strains is None:
+        strains = strain_schedule(strain_min, strain_max, steps_per_decade)
+    strains = np.asarray(strains, dtype=float)
+    for e in strains:
+        check_strain(mode, e)
+    if np.any(np.diff(strains) <= 0):
+        raise ValueError("strains must be strictly increasing")
+    if on_fail not in ("raise", "flag"):
+        raise ValueError(f"on_fail must be 'raise' or 'flag', got {on_fail!r}")
+    if refine_factor <= 1:
+        raise ValueError(f"refine_factor must be > 1, got {refine_factor}")
+    net = net.copy()
+    if net.F is None:
+        net.set_deformation(net.F_matrix, affine=False)  # the same box, as a general one
+    X = net.lattice.X
+    state = None
+    rows = []
+    timings = dict(relax=0.0, linear_response=0.0)
+    n_refined = 0
+    trend = dict(eps=None, lam=1.0, dlam=math.nan)
+
+    def relax_fn(m, x0):
+        nonlocal state
+        r = relax(m, x0, ftol=ftol, method=method, preconditioner=preconditioner,
+                  state=state)
+        state = r.state
+        return r
+
+    def step(eps):
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        if mode == "uniaxial":
+            lam = net.F_matrix[1, 1]
+            if trend["eps"] is not None and math.isfinite(trend["dlam"]):
+                lam = trend["lam"] + trend["dlam"] * (eps - trend["eps"])
+                lam = lam if lam > 0 else net.F_matrix[1, 1]
+            net.set_deformation(deformation_gradient(mode, eps, lam), affine=True)
+            nit = [0]
+
+            def counted(m, x0):
+                r = relax_fn(m, x0)
+                nit[0] += int(r.nit)
+                return r
+
+            res, m, n_outer, ok = relax_transverse(net, eps, counted)
+            nit = nit[0]
+        else:
+            net.set_deformation(deformation_gradient(mode, eps), affine=True)
+            m = net.model()
+            res = relax_fn(m, net.x.ravel())
+            n_outer, ok, nit = 1, bool(res.success), int(res.nit)
+            net.x = res.x.reshape(-1, 2).copy()
+        timings["relax"] += (dt := time.perf_counter() - t0)
+        if not ok and on_fail == "raise":
+            from .severing import RelaxationError
+
+            raise RelaxationError(f"deform ({mode}): relaxation at strain={eps:.6g} did not "
+                                  f"converge ({res.message}, fmax={res.fmax:.3g}, "
+                                  f"{n_outer} transverse iterations)")
+        t1 = time.perf_counter()
+        lr = mode_response(m, res.x, mode, eps, X)
+        timings["linear_response"] += time.perf_counter() - t1
+        obs = observables(m, res.x, X)
+        row = {k: obs[k] for k in MODE_DTYPE.names if k in obs}
+        Fm = m.box.F_matrix
+        row.update(strain=eps, F_xx=Fm[0, 0], F_xy=Fm[0, 1], F_yx=Fm[1, 0], F_yy=Fm[1, 1],
+                   sigma_mode=mode_stress(m, res.x, mode, eps), modulus=lr["modulus"],
+                   poisson=lr["poisson"], diff_nonaffinity=lr["diff_nonaffinity"],
+                   converged=int(ok), nit=nit, outer_iters=n_outer,
+                   lr_cg_iters=lr["cg_iters"], relax_time=dt,
+                   cpu_time=time.process_time() - c0)
+        return row, lr
+
+    def changed_fast(a, b):
+        Ka, Kb = a["modulus"], b["modulus"]
+        if Ka <= 0 or Kb <= 0:
+            return (Ka > 0) != (Kb > 0)
+        return max(Ka / Kb, Kb / Ka) > refine_factor
+
+    queue = [(e, 0) for e in strains]
+    prev = prev_state = None
+    while queue:
+        e, depth = queue.pop(0)
+        row, lr = step(e)
+        if refine and prev is not None and depth < max_refine and changed_fast(prev, row):
+            net.x, net.F = prev_state[0].copy(), prev_state[1].copy()
+            net.gamma = float(net.F[0, 1])
+            trend.update(prev_state[2])
+            lo = prev["strain"]
+            mid = math.sqrt(lo * e) if lo > 0 and e > 0 else 0.5 * (lo + e)
+            queue[:0] = [(mid, depth + 1), (e, depth + 1)]
+            n_refined += 1
+            continue
+        rows.append(row)
+        trend.update(eps=e, lam=row["F_yy"], dlam=lr["dlam"])
+        prev, prev_state = row, (net.x.copy(), net.F.copy(), dict(trend))
+        if callback is not None:
+            try:
+                callback(dict(row))
+            except StopIteration:
+                break
+    rec = np.zeros(len(rows), dtype=MODE_DTYPE)
+    for k in MODE_DTYPE.names:
+        rec[k] = [r.get(k, np.nan) for r in rows]
+    result = ShearResult(rec, net, timings, n_refined)
+    result.mode = mode
+    if out is not None:
+        from .io import write_shear
+
+        write_shear(out, result, dict(mode=mode, strain_min=float(strains[0]),
+                                      strain_max=float(strains[-1]), ftol=ftol, method=method,
+                                      preconditioner=preconditioner))
     return result
 
 

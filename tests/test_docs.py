@@ -88,6 +88,9 @@ def test_io_md_documents_every_record_column():
 
     assert documented_columns("### The record: one row per event") == set(RECORD_DTYPE.names)
     assert documented_columns("## An incremental-shear run") == set(SHEAR_DTYPE.names)
+    from quasistatic.shear import MODE_DTYPE
+
+    assert documented_columns("### Other modes") == set(MODE_DTYPE.names)
 
 
 def test_pandas_recipe(tmp_path):
