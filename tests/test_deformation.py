@@ -329,3 +329,27 @@ def test_cli_shear_and_sever_with_mode(tmp_path, capsys):
                "--max-events", "3", "-o", str(out2), "--quiet", "--no-plot"])
     assert rc == 0
     assert qs.io.read_run(out2)["params"]["mode"] == "bulk"
+
+
+def test_sweep_passes_the_mode_through(tmp_path):
+    """sweep.py is not changed: `mode` is a SeverParams field, so a sever sweep takes it as
+    an option and its runs record it."""
+    from quasistatic.sweep import PROTOCOLS, _sever_info
+
+    assert "mode" in _sever_info().option_keys
+    out = tmp_path / "r.h5"
+    PROTOCOLS["sever"](dict(W=8, z0=3.9, gamma=0.04, kappa=1e-4, mode="bulk", max_events=2,
+                            seed=0), str(out))
+    assert qs.io.read_run(out)["params"]["mode"] == "bulk"
+
+
+def test_lammps_export_of_a_general_box(tmp_path):
+    net = qs.make_network(8, 3.9, kappa=1e-3, seed=0)
+    net.set_deformation(deformation_gradient("uniaxial", 0.1, 0.95))
+    qs.io.export_lammps(net, tmp_path / "n")
+    text = open(tmp_path / "n.data").read()
+    h = net.box.h
+    assert f"0.0 {float(h[0, 0])!r} xlo xhi" in text and f"0.0 {float(h[1, 1])!r} ylo yhi" in text
+    net.set_deformation([[1.0, 0.0], [0.1, 1.0]])
+    with pytest.raises(ValueError, match="F_yx"):
+        qs.io.export_lammps(net, tmp_path / "m")
