@@ -75,3 +75,21 @@ def test_threshold_fit_recovers_a_known_power_law():
     assert fit["n"] == 5  # z >= 3.2 only
     assert abs(fit["z0"] - 3.95) < 1e-3 and abs(fit["b"] - 1.2) < 1e-2
     assert 0 < fit["z0_err"] < 0.05
+
+
+def test_mode_boundary_and_mode_severing_smoke(tmp_path):
+    import mode_boundary
+    import mode_severing
+
+    assert mode_boundary.main(["--smoke", "--out", str(tmp_path)]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "mode_boundary_summary.csv")))
+    assert {r["mode"] for r in rows} == {"bulk", "uniaxial"}
+    dense = [r for r in rows if r["estimator"] == "crossover" and float(r["z"]) > 3.8]
+    assert dense and all(0 < float(r["value"]) < 1 for r in dense)
+    assert (tmp_path / "mode_boundary.png").stat().st_size > 1000
+    assert mode_severing.main(["--smoke", "--out", str(tmp_path), "--boundary",
+                               str(tmp_path / "mode_boundary_summary.csv")]) == 0
+    js = json.load(open(tmp_path / "mode_severing.json"))
+    assert [r["c"] for r in js["rows"]] == [0.0, -50.0, 50.0]
+    assert all(np.isfinite(r["crossover"]) for r in js["rows"])
+    assert (tmp_path / "mode_severing.png").stat().st_size > 1000
