@@ -117,20 +117,19 @@ def main(argv=None):
     if a.smoke:
         a.W, a.seeds0, a.seeds, a.z_min = 8, 1, 1, 3.0
     cpu = 0.0
-    per_c = {}
-    for c in [0.0] + list(a.c):
-        n = a.seeds0 if c == 0 else a.seeds
-        tabs = []
-        for s in range(n):
-            ev, dt = run(a, a.mode, a.eps, c, s)
-            cpu += dt
-            tabs.append(ev)
-            tz = transition_z(ev)
-            unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-            print(f"c={c:+g} seed={s}: " + " ".join(f"{k}={v:.3f}" for k, v in tz.items())
-                  + f"  [{len(ev) - 1} events, {unconv} unconverged, {dt:.0f} s CPU]",
-                  flush=True)
-        per_c[c] = tabs
+    per_c = {c: [] for c in [0.0] + list(a.c)}
+    # c = 0 first (cheap), then the feedback runs seed-major (-50, +50 at seed 0, then seed
+    # 1, ...): a study stopped early is balanced between the two signs
+    jobs = [(0.0, s) for s in range(a.seeds0)] + [(c, s) for s in range(a.seeds) for c in a.c]
+    for c, s in jobs:
+        ev, dt = run(a, a.mode, a.eps, c, s)
+        cpu += dt
+        per_c[c].append(ev)
+        tz = transition_z(ev)
+        unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
+        print(f"c={c:+g} seed={s}: " + " ".join(f"{k}={v:.3f}" for k, v in tz.items())
+              + f"  [{len(ev) - 1} events, {unconv} unconverged, {dt:.0f} s CPU]",
+              flush=True)
     rows = []
     base = {}
     for c, tabs in per_c.items():
