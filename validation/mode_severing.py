@@ -1,8 +1,9 @@
 """Severing under bulk dilation: the c = 0 transition against the bulk boundary, and the
 feedback shift (c = -50, +50) against the simple-shear result.
 
-1. c = 0 severing at fixed bulk strain eps (default 0.05, W = 32, kappa = 1e-5, z0 = 3.9 down
-   to z_min = 2.6): the transition connectivity of each run by the three estimators the shear
+1. c = 0 severing at fixed bulk strain eps (default 0.05, W = 32, kappa = 1e-5, z0 = 3.8 down
+   to z_min = 2.9; the shear study starts at 3.9 and goes to 2.6, cut here to fit the compute
+   of a shared 2-core machine: z_c(0.05) = 3.46 lies well inside): the transition connectivity of each run by the three estimators the shear
    study uses (validation/severing_vs_boundary.py) -- stress drop (here of the mode's stress
    ``sigma_mode``), H_bend/H_total crossing 1/2, peak of the nonaffinity -- against z_c(eps)
    of the incremental bulk boundary (``mode_boundary.py``'s summary, crossover estimator,
@@ -13,7 +14,7 @@ feedback shift (c = -50, +50) against the simple-shear result.
 Runs are files ``OUT/runs/bulk_eps=..._c=..._seed=....h5``; a finished one is read back, an
 unfinished one resumed.  Writes ``OUT/mode_severing.json``, ``.csv`` and ``.png``.
 
-    python validation/mode_severing.py                    # default: ~20 CPU-min here
+    python validation/mode_severing.py                    # default: 3 + 2 + 2 runs
     python validation/mode_severing.py --smoke            # seconds (W = 8)
 """
 from __future__ import annotations
@@ -103,10 +104,10 @@ def main(argv=None):
     ap.add_argument("--eps", type=float, default=0.05)
     ap.add_argument("--W", type=int, default=32)
     ap.add_argument("--kappa", type=float, default=1e-5)
-    ap.add_argument("--z0", type=float, default=3.9)
-    ap.add_argument("--z-min", type=float, default=2.6)
-    ap.add_argument("--seeds0", type=int, default=4, help="realizations at c = 0")
-    ap.add_argument("--seeds", type=int, default=3, help="realizations per c != 0")
+    ap.add_argument("--z0", type=float, default=3.8)
+    ap.add_argument("--z-min", type=float, default=2.9)
+    ap.add_argument("--seeds0", type=int, default=3, help="realizations at c = 0")
+    ap.add_argument("--seeds", type=int, default=2, help="realizations per c != 0")
     ap.add_argument("--c", type=float, nargs="+", default=[-50.0, 50.0])
     ap.add_argument("--boundary", default="validation/out14/mode_boundary_summary.csv")
     ap.add_argument("--shear-csv", default="docs/figures/severing_vs_boundary_w32_feedback.csv")
