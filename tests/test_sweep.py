@@ -151,6 +151,47 @@ def test_seeds_depend_only_on_sweep_seed_and_grid_point():
     assert a[0].params["record_dz"] == pytest.approx(0.01) and "record_dz" not in a[2].params
 
 
+def test_paired_realizations_share_their_seed_across_the_paired_keys():
+    grid = dict(W=[8, 12], z0=4.0, gamma=0.2, kappa=[1e-3, 1e-4], c=[0.0, -2.0, 2.0])
+    sw = Sweep(grid=grid, n_seeds=2, seed=11, paired=["kappa", "c"])
+    assert sw.paired == ["kappa", "c"]
+    runs = sw.runs()
+    assert len(runs) == 2 * 2 * 3 * 2
+    for run in runs:
+        iw = [8, 12].index(run.params["W"])
+        # the seed of (W, realization) in the grid without kappa and c
+        assert run.seed == run_seed(11, iw, run.realization)
+    assert len({r.seed for r in runs}) == 4
+    assert len({r.name for r in runs}) == len(runs)
+    # nothing paired: the seeds of an unpaired sweep, one per run
+    plain = Sweep(grid=grid, n_seeds=2, seed=11).runs()
+    assert [r.seed for r in plain] == [run_seed(11, g, k) for g in range(12) for k in range(2)]
+    assert "paired" not in Sweep(grid=grid, seed=11).to_dict()
+    # the order in which the pairing is written does not matter
+    assert Sweep(grid=grid, seed=11, paired=["c", "kappa"]).paired == ["kappa", "c"]
+    with pytest.raises(ValueError, match="paired: unknown key 'seed'"):
+        Sweep(grid=grid, paired=["seed"])
+    with pytest.raises(ValueError, match="paired must be a list"):
+        Sweep(grid=grid, paired="c")
+    with pytest.raises(ValueError, match="duplicate"):
+        Sweep(grid=grid, paired=["c", "c"])
+
+
+def test_paired_runs_start_from_the_same_network(tmp_path):
+    spec = dict(seed=5, n_seeds=1, paired=["c"],
+                grid=dict(W=8, z0=4.0, gamma=0.2, kappa=1e-3, c=[0.0, -2.0]),
+                options=dict(z_min=3.0, max_events=3))
+    rep = run_sweep(spec, tmp_path / "p", workers=1, verbose=False)
+    assert rep.ok and len(rep.executed) == 2
+    a, b = (read_run(tmp_path / "p" / name)["events"] for name in rep.runs)
+    # the first record is the relaxed initial network, before any feedback acts
+    for q in ("z", "n_bonds", "sigma_xy", "bend_fraction"):
+        assert a[q][0] == b[q][0]
+    # another pairing is another sweep: refused in the same directory
+    with pytest.raises(ValueError, match="different sweep .paired differs"):
+        run_sweep(dict(spec, paired=[]), tmp_path / "p", verbose=False)
+
+
 # ---------------------------------------------------------------------------------------
 # resumability
 # ---------------------------------------------------------------------------------------

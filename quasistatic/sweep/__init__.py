@@ -34,6 +34,9 @@ seed ``SeedSequence(entropy=seed, spawn_key=(g, r))``, so the files depend neith
 executor nor on the number of workers nor on the order in which runs finish.  Changing the
 grid renumbers its points (hence their seeds): it is a new sweep and needs a new ``DIR``;
 raising ``n_seeds`` keeps every existing run and adds new ones.
+With ``paired = ["c", ...]`` (grid keys) realization ``r`` keeps one seed along those keys
+(common random numbers: for ``sever``, the same initial network at every ``c``), the seed of
+its point's index in the grid without them (:meth:`Sweep.seed_index`).
 
 Resumability: a run whose file has ``attrs['status'] == 'finished'`` is never repeated; a
 run whose file holds a checkpoint (killed, or failed earlier) continues from it; anything

@@ -324,10 +324,13 @@ def _write_manifest(sw: Sweep, runs: list[Run], out: str) -> None:
     if os.path.exists(path):
         with open(path) as f:
             old = json.load(f)["sweep"]
-        for k in ("protocol", "seed", "grid", "options"):
-            if json.dumps(old.get(k), sort_keys=True) != json.dumps(spec[k], sort_keys=True):
+        for k in ("protocol", "seed", "grid", "options", "paired"):
+            a, b = old.get(k), spec.get(k)
+            if k == "paired":  # absent = unpaired
+                a, b = a or [], b or []
+            if json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
                 raise ValueError(f"out: {out!r} holds a different sweep ({k} differs: "
-                                 f"{old.get(k)!r} there, {spec[k]!r} here); use another "
+                                 f"{a!r} there, {b!r} here); use another "
                                  f"output directory")
     _write_json(path, dict(sweep=spec, runs=[dataclasses.asdict(r) for r in runs]))
 

@@ -14,7 +14,7 @@ from .protocols import _INFO, GRID_KEYS, PROTOCOLS, ProtocolInfo
 __all__ = ["GRID_KEYS", "SPEC_KEYS", "Run", "Sweep", "run_seed", "load_sweep"]
 
 #: top-level keys of a sweep description
-SPEC_KEYS = ("protocol", "seed", "n_seeds", "grid", "options", "reduce")
+SPEC_KEYS = ("protocol", "seed", "n_seeds", "grid", "options", "reduce", "paired")
 
 
 def _fmt(v) -> str:
@@ -57,6 +57,15 @@ class Sweep:
     ``n_seeds`` realizations per grid point, the sweep's ``seed``, the ``protocol`` and its
     ``options``, and the ``reduce`` settings (``bins`` or ``edges``).
 
+    ``paired``: grid keys along which a realization keeps its seed (common random numbers).
+    By default every run has its own seed (grid point ``g``, realization ``r``); with
+    ``paired = ["c"]`` realization ``r`` gets the same seed at every ``c`` of the grid (the
+    other keys fixed), hence, for the ``sever`` protocol, the same initial network and the
+    same random stream: differences between ``c`` values of one realization are then paired
+    differences, with less scatter than those of independent networks.  The seed is that of
+    the point's index in the grid without the paired keys.  Empty (the default): the seeds of
+    an unpaired sweep.
+
     Construction validates everything that can be checked without running: unknown keys,
     empty grid or grid lists, duplicate values, wrong types.  Values a run rejects (say
     ``alpha0 = -1``) are not checked here: that run fails and is reported, the others go on.
@@ -68,6 +77,7 @@ class Sweep:
     protocol: str = "sever"
     options: dict = field(default_factory=dict)
     reduce: dict = field(default_factory=dict)
+    paired: list = field(default_factory=list)
 
     def __post_init__(self):
         if self.protocol not in PROTOCOLS:
@@ -133,6 +143,17 @@ class Sweep:
                 raise ValueError("reduce.edges must be >= 2 increasing numbers")
             red["edges"] = [float(x) for x in e]
         self.reduce = red
+        pk = self.paired
+        if isinstance(pk, str) or not isinstance(pk, (list, tuple)):
+            raise ValueError(f"paired must be a list of grid keys, got paired={pk!r}")
+        for k in pk:
+            if k not in info.grid_keys:
+                raise ValueError(f"paired: unknown key {k!r}; the {self.protocol} grid takes "
+                                 f"{', '.join(info.grid_keys)}")
+        if len(set(pk)) != len(pk):
+            raise ValueError(f"paired has duplicate keys: {list(pk)}")
+        # stored in grid-key order: the same pairing written in another order is the same sweep
+        self.paired = [k for k in info.grid_keys if k in pk]
 
     # -- construction -----------------------------------------------------------------
     @classmethod
@@ -159,8 +180,11 @@ class Sweep:
         return cls.from_dict(d)
 
     def to_dict(self) -> dict:
-        return dict(protocol=self.protocol, seed=self.seed, n_seeds=self.n_seeds,
-                    grid=self.grid, options=self.options, reduce=self.reduce)
+        d = dict(protocol=self.protocol, seed=self.seed, n_seeds=self.n_seeds,
+                 grid=self.grid, options=self.options, reduce=self.reduce)
+        if self.paired:  # absent when empty: unpaired sweeps keep their manifests as before
+            d["paired"] = list(self.paired)
+        return d
 
     @property
     def info(self) -> ProtocolInfo:
@@ -172,13 +196,24 @@ class Sweep:
         keys = list(self.grid)
         return [dict(zip(keys, vals)) for vals in itertools.product(*self.grid.values())]
 
+    def seed_index(self, point: dict) -> int:
+        """Index of ``point`` in the grid without the :attr:`paired` keys (the ``g`` of its
+        seeds; the grid index itself when nothing is paired)."""
+        g = 0
+        for k, vals in self.grid.items():
+            if k in self.paired:
+                continue
+            g = g * len(vals) + [_fmt(v) for v in vals].index(_fmt(point[k]))
+        return g
+
     def runs(self) -> list[Run]:
         """Every realization of every grid point, grid point major."""
         out = []
         complete = self.info.complete or (lambda p: p)
         for g, point in enumerate(self.points()):
+            gs = self.seed_index(point)
             for r in range(self.n_seeds):
-                seed = run_seed(self.seed, g, r)
+                seed = run_seed(self.seed, gs, r)
                 params = complete({**self.options, **point, "seed": seed})
                 name = "_".join(f"{k}={_fmt(v)}" for k, v in point.items())
                 out.append(Run(g, r, seed, params, f"{name}_r={r}_seed={seed}.h5"))

@@ -1,0 +1,420 @@
+r"""The feedback shift of the transition: Delta z* = z*(c) - z*(0) against gamma, c, kappa, W.
+
+Severing ensembles through the package's sweep machinery (:mod:`quasistatic.sweep`), one
+sweep per block (W, gamma, kappa) over the feedback strengths c, reduced to the transition
+connectivity z* of every realization by the package's estimators
+(:mod:`quasistatic.transition`):
+
+* ``crossover``   -- where H_bend/H_total first reaches 1/2 along decreasing z;
+* ``stress_drop`` -- where sigma_xy first falls a decade below its starting plateau;
+* ``peak_nonaffinity`` -- the maximum of Gamma along z (kept in the per-realization table;
+  docs/validation.md section 2 shows it does not mark the transition).
+
+**Paired design.**  Every block is a sweep with ``paired = ["c"]``: realization r has one
+seed at every c, so the c = 0 run and the c != 0 runs of realization r start from the *same*
+initial network with the same random stream, and Delta z*_r = z*_r(c) - z*_r(0) is a paired
+difference; its mean and standard error are over r.  Since each block's grid is a single
+(W, z0, gamma, kappa) point apart from c, the seed of realization r is
+``run_seed(SEED, 0, r)`` in every block: blocks of the same W and z0 (gamma = 0.2 and 0.3,
+both kappas) share their networks too.  The unpaired estimate (difference of the means,
+errors in quadrature) is written beside it.
+
+**Windows.**  Each strain has its own start and stop, chosen around its transition
+(:data:`WINDOW`): z0 well above z_c(gamma) (at gamma = 0.05 the networks at z0 = 3.9 start
+out bending dominated at kappa = 1e-4, so z0 = 4.2 there), z_min below the lowest z* expected
+(c = -50), and a run stops early once sigma_xy < ``sigma_min`` = 1e-3 of the starting stress
+at W = 32 (measured: 2.0e-3, 3.8e-3, 8.4e-3, 1.9e-2 at gamma = 0.05, 0.1, 0.2, 0.3), by
+which point every run that crosses over has crossed (the stress after the drop is a
+bending stress, H_bend/H_total ~ 1).  The expensive events below the transition (a slack
+network creeping, docs/performance.md) are therefore not computed.
+
+Resumable: each block is an ordinary sweep directory under ``--runs``; a finished run is
+never repeated, raising ``--seeds``/``--scale`` adds realizations, a killed call continues.
+
+    python validation/feedback_shift.py                  # the default scale (W = 32)
+    python validation/feedback_shift.py --scale 2        # 2x realizations, adds W = 64
+    python validation/feedback_shift.py --W 64 --gamma 0.2 --kappa 1e-5 --c -50 0 50 --seeds 2
+    python validation/feedback_shift.py --reduce-only    # tables and figures from the runs
+    python validation/feedback_shift.py --plot-csv docs/figures/feedback_shift_summary.csv
+    python validation/feedback_shift.py --smoke          # seconds (W = 8), for the tests
+
+Writes ``OUT/feedback_shift_realizations.csv`` (one row per run), ``OUT/feedback_shift_
+summary.csv`` (z* and Delta z* per point, mean +- s.e.), ``OUT/feedback_shift_timings.csv``
+(wall and CPU time per block call) and ``OUT/feedback_shift_*.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import math
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+from quasistatic.io import read_run
+from quasistatic.sweep import load_sweep, run_status, run_sweep
+from quasistatic.transition import first_crossing, mean_sem, peak_location, stress_drop
+
+SEED = 20261215
+GAMMAS = (0.05, 0.1, 0.2, 0.3)
+CS = (-50.0, -20.0, 0.0, 20.0, 50.0)
+KAPPAS = (1e-5, 1e-4)
+#: gamma -> (z0, z_min, sigma_min): start, floor and early stop of the runs at that strain
+WINDOW = {0.05: (4.2, 3.3, 2e-6), 0.1: (4.1, 3.2, 4e-6), 0.2: (3.9, 2.9, 8e-6),
+          0.3: (3.9, 2.5, 2e-5)}
+#: realizations per point at --scale 1: more where the shift is
+SEEDS = {0.05: 3, 0.1: 3, 0.2: 4, 0.3: 4}
+ESTIMATORS = ("crossover", "stress_drop", "peak_nonaffinity")
+
+
+def window(gamma: float) -> tuple[float, float, float]:
+    """(z0, z_min, sigma_min) of the runs at strain ``gamma`` (linear in between the
+    tabulated strains; the table's ends outside)."""
+    if gamma in WINDOW:
+        return WINDOW[gamma]
+    g = np.array(sorted(WINDOW))
+    vals = np.array([WINDOW[x] for x in g])
+    return tuple(float(np.interp(gamma, g, vals[:, j])) for j in range(3))
+
+
+def block_spec(W, gamma, kappa, cs, n_seeds, *, z0=None, z_min=None, sigma_min=None):
+    """The sweep of one block: grid (W, z0, gamma, kappa) x ``cs``, c paired."""
+    wz0, wzmin, wsig = window(gamma)
+    z0 = wz0 if z0 is None else z0
+    opts = dict(z_min=wzmin if z_min is None else z_min,
+                sigma_min=wsig if sigma_min is None else sigma_min,
+                on_fail="flag", record_dz=0.01)
+    return dict(protocol="sever", seed=SEED, n_seeds=int(n_seeds), paired=["c"],
+                grid=dict(W=int(W), z0=float(z0), gamma=float(gamma), kappa=float(kappa),
+                          c=[float(c) for c in cs]),
+                options=opts)
+
+
+def block_dir(runs, spec) -> str:
+    g = spec["grid"]
+    cs = ",".join(f"{c:g}" for c in g["c"])
+    return os.path.join(runs, f"W={g['W']}_gamma={g['gamma']:g}_kappa={g['kappa']:g}_"
+                              f"z0={g['z0']:g}_c={cs}")
+
+
+def transition_z(ev) -> dict:
+    """z* of one run by every estimator (NaN when the run shows no transition)."""
+    r = ev[ev["relaxed"] == 1]
+    r = r[r["n_bonds"] > 0]  # the collapse record (nothing spans) is the end, not a state
+    return dict(
+        crossover=first_crossing(r["z"], r["bend_fraction"], 0.5, direction=-1),
+        stress_drop=stress_drop(r["z"], r["sigma_xy"]),
+        peak_nonaffinity=peak_location(r["z"], r["nonaffinity"]),
+    )
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=None):
+    """Run every block (a sweep each) not finished yet; log wall and CPU time per block."""
+    from quasistatic.sweep.execute import _dask_client
+
+    os.makedirs(runs, exist_ok=True)
+    tpath = os.path.join(out or runs, "feedback_shift_timings.csv")
+    new = not os.path.exists(tpath)
+    with open(tpath, "a", newline="") as fh:
+        w = csv.writer(fh)
+        if new:
+            w.writerow(["date", "block", "n_runs", "executed", "failed", "wall_s",
+                        "cpu_children_s", "workers", "executor"])
+        if dask or scheduler is not None:
+            # one cluster for all blocks; the blocks are submitted one after another (each
+            # sweep's runs in parallel); for a big cluster run several calls of this script
+            # with disjoint --gamma/--kappa selections
+            with _dask_client(dask, scheduler, workers or (os.cpu_count() or 1), None) as cl:
+                for spec in specs:
+                    t0 = time.perf_counter()
+                    rep = run_sweep(spec, block_dir(runs, spec), client=cl)
+                    w.writerow([time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                os.path.basename(block_dir(runs, spec)), len(rep.runs),
+                                len(rep.executed), len(rep.failed),
+                                f"{time.perf_counter() - t0:.1f}", "", "", "dask"])
+                    fh.flush()
+            return
+        for spec in specs:
+            t0, c0 = time.perf_counter(), _children_cpu()
+            rep = run_sweep(spec, block_dir(runs, spec), workers=workers)
+            if not rep.executed and not rep.failed:
+                continue  # nothing run: no timing
+            # the spawned workers are joined when run_sweep returns: their CPU is counted
+            w.writerow([time.strftime("%Y-%m-%dT%H:%M:%S"),
+                        os.path.basename(block_dir(runs, spec)), len(rep.runs),
+                        len(rep.executed), len(rep.failed),
+                        f"{time.perf_counter() - t0:.1f}", f"{_children_cpu() - c0:.1f}",
+                        workers or os.cpu_count(), "local"])
+            fh.flush()
+
+
+def collect(runs) -> list[dict]:
+    """One row per finished run in any block directory under ``runs`` (duplicates of the
+    same (W, z0, gamma, kappa, c, seed) in two blocks are the same run: kept once)."""
+    rows, seen = [], set()
+    for d in sorted(glob.glob(os.path.join(runs, "W=*"))):
+        if not os.path.exists(os.path.join(d, "sweep.json")):
+            continue
+        with open(os.path.join(d, "sweep.json")) as f:
+            sw = load_sweep(json.load(f)["sweep"])
+        for run in sw.runs():
+            path = os.path.join(d, run.name)
+            if run_status(path) != "finished":
+                continue
+            p = run.params
+            key = (p["W"], p["z0"], p["gamma"], p["kappa"], p["c"], run.seed)
+            if key in seen:
+                continue
+            seen.add(key)
+            rr = read_run(path)
+            ev = rr["events"]
+            rel = ev[ev["relaxed"] == 1]
+            est = transition_z(ev)
+            rows.append(dict(W=p["W"], gamma=p["gamma"], kappa=p["kappa"], c=p["c"],
+                             z0=p["z0"], z_min=p["z_min"], sigma_min=p["sigma_min"],
+                             realization=run.realization, seed=run.seed,
+                             n_events=int(len(ev) - 1), n_relaxed=int(len(rel)),
+                             unconverged=int(np.sum(rel["converged"] == 0)),
+                             z_end=float(ev["z"][-1]),
+                             stop_reason=str(rr.get("stop_reason") or ""),
+                             **est, file=os.path.relpath(path, runs)))
+    rows.sort(key=lambda r: (r["W"], r["kappa"], r["gamma"], r["c"], r["realization"]))
+    return rows
+
+
+def summarize(rows) -> list[dict]:
+    """z* per (W, gamma, kappa, c) and the shift against c = 0 of the same block: paired
+    (mean and s.e. of z*_r(c) - z*_r(0) over the realizations r with both) and unpaired."""
+    out = []
+    pts = sorted({(r["W"], r["gamma"], r["kappa"], r["z0"], r["c"]) for r in rows})
+    for (W, g, k, z0, c) in pts:
+        mine = {r["seed"]: r for r in rows
+                if (r["W"], r["gamma"], r["kappa"], r["z0"], r["c"]) == (W, g, k, z0, c)}
+        ref = {r["seed"]: r for r in rows
+               if (r["W"], r["gamma"], r["kappa"], r["z0"], r["c"]) == (W, g, k, z0, 0.0)}
+        s = dict(W=W, gamma=g, kappa=k, z0=z0, c=c, n=len(mine),
+                 unconverged=sum(r["unconverged"] for r in mine.values()))
+        for e in ESTIMATORS:
+            m, se, n = mean_sem([r[e] for r in mine.values()])
+            s[f"{e}"], s[f"{e}_sem"], s[f"{e}_n"] = m, se, n
+            common = sorted(set(mine) & set(ref))
+            d = [mine[q][e] - ref[q][e] for q in common]
+            m, se, n = mean_sem(d) if ref else (math.nan, math.nan, 0)
+            s[f"{e}_shift"], s[f"{e}_shift_sem"], s[f"{e}_shift_n"] = m, se, n
+            m0, se0, _ = mean_sem([r[e] for r in ref.values()]) if ref else (math.nan,) * 3
+            s[f"{e}_shift_unpaired"] = s[e] - m0
+            s[f"{e}_shift_unpaired_sem"] = math.hypot(s[f"{e}_sem"], se0)
+        out.append(s)
+    return out
+
+
+def write_csv(rows, path):
+    cols = list(rows[0]) if rows else []
+    with open(path + ".tmp", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    os.replace(path + ".tmp", path)
+
+
+def read_summary_csv(path) -> list[dict]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for r in rows:
+        d = {k: float(v) if v not in ("", "nan") else math.nan for k, v in r.items()}
+        for k in ("W", "n"):
+            d[k] = int(d[k])
+        out.append(d)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# figures
+# ---------------------------------------------------------------------------------------
+def plot(summary, out, est="crossover") -> list[str]:
+    """Four panels for one estimator: Delta z* against gamma per c (W = 32 or the smallest
+    W, kappa = 1e-5), Delta z* against c at gamma = 0.2 and 0.3, the kappa dependence, and
+    Delta z* against W.  Error bars: +- 1 standard error of the paired differences."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quasistatic.plots import LABELS, tex_number
+
+    S = [s for s in summary if s["c"] != 0]
+    if not S:
+        return []
+    Ws = sorted({s["W"] for s in S})
+    W0 = 32 if 32 in Ws else Ws[0]
+    k0 = min(s["kappa"] for s in S)
+    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8.5), layout="constrained")
+    col = {c: plt.cm.coolwarm((c + 50) / 100) for c in CS}
+
+    def eb(a, x, sel, **kw):
+        y = np.array([s[f"{est}_shift"] for s in sel])
+        e = np.nan_to_num(np.array([s[f"{est}_shift_sem"] for s in sel]))
+        a.errorbar(x, y, yerr=e, capsize=3, marker="o", **kw)
+
+    # (a) Delta z* against gamma, one curve per c
+    a = ax[0, 0]
+    for c in sorted({s["c"] for s in S}):
+        sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k0, c)),
+                     key=lambda s: s["gamma"])
+        if sel:
+            n = "/".join(str(s[f"{est}_shift_n"]) for s in sel)
+            eb(a, [s["gamma"] for s in sel], sel, color=col.get(c, "k"),
+               label=f"$c = {c:g}$ (pairs: {n})")
+    a.set_xlabel(LABELS["gamma"])
+    a.set_title(rf"(a) $W = {W0}$, $\kappa = {tex_number(k0)}$", fontsize="medium")
+    # (b) Delta z* against c at fixed gamma
+    a = ax[0, 1]
+    for g, mk in ((0.2, "o"), (0.3, "s"), (0.1, "^"), (0.05, "v")):
+        for k, ls in ((k0, "-"), (1e-4, ":")):
+            sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W0, k, g)),
+                         key=lambda s: s["c"])
+            if sel and g in (0.2, 0.3):
+                eb(a, [s["c"] for s in sel], sel, ls=ls,
+                   label=rf"$\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
+    a.set_xlabel(r"$c$ [$1/\mu$]")
+    a.set_title(rf"(b) $W = {W0}$", fontsize="medium")
+    # (c) kappa: Delta z* against gamma at both kappa for c = +-50
+    a = ax[1, 0]
+    for c in (-50.0, 50.0):
+        for k, ls in ((1e-5, "-"), (1e-4, "--")):
+            sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k, c)),
+                         key=lambda s: s["gamma"])
+            if sel:
+                eb(a, [s["gamma"] for s in sel], sel, color=col[c], ls=ls,
+                   label=rf"$c = {c:g}$, $\kappa = {tex_number(k)}$")
+    a.set_xlabel(LABELS["gamma"])
+    a.set_title(rf"(c) bending stiffness, $W = {W0}$", fontsize="medium")
+    # (d) finite size: Delta z* against W at each (gamma, kappa) with more than one W
+    a = ax[1, 1]
+    for (g, k) in sorted({(s["gamma"], s["kappa"]) for s in S}):
+        for c in sorted({s["c"] for s in S}):
+            sel = sorted((s for s in S if (s["gamma"], s["kappa"], s["c"]) == (g, k, c)),
+                         key=lambda s: s["W"])
+            if len({s["W"] for s in sel}) > 1:
+                eb(a, [s["W"] for s in sel], sel, color=col.get(c, "k"),
+                   label=rf"$c = {c:g}$, $\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
+    a.set_xscale("log", base=2)
+    a.set_xlabel(r"$W$ [$\ell_0$]")
+    a.set_title("(d) system size", fontsize="medium")
+    if not a.lines:
+        a.text(0.5, 0.5, "one size only", ha="center", va="center", transform=a.transAxes)
+    for a in ax.flat:
+        a.axhline(0, color="k", lw=0.5)
+        a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
+        if a.lines:
+            a.legend(fontsize="small")
+    fig.suptitle(f"feedback shift of the transition, z* by {name}; "
+                 r"mean $\pm$ 1 s.e. of paired differences over realizations",
+                 fontsize="medium")
+    path = os.path.join(out, f"feedback_shift_{est}.png")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
+
+
+# ---------------------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------------------
+def plan(a) -> list[dict]:
+    """The blocks of this call, in order of priority (kappa = 1e-5 first, then gamma =
+    0.2, 0.3, 0.1, 0.05; the smallest W first)."""
+    Ws = a.W or ([32] + ([64] if a.scale >= 2 else []) + ([128] if a.scale >= 4 else []))
+    gammas = a.gamma or [0.2, 0.3, 0.1, 0.05]
+    kappas = a.kappa or list(KAPPAS)
+    cs = sorted(set([0.0] + list(a.c or CS)))
+    specs = []
+    for W in sorted(Ws):
+        for k in kappas:
+            for g in gammas:
+                n = a.seeds if a.seeds else max(1, int(round(SEEDS.get(g, 3) * a.scale)))
+                specs.append(block_spec(W, g, k, cs, n))
+    return specs
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", type=float, default=1.0,
+                    help="multiply the realizations (3 at gamma <= 0.1, 4 at 0.2, 0.3); "
+                         ">= 2 adds W = 64, >= 4 adds W = 128")
+    ap.add_argument("--W", type=int, nargs="+", help="sizes (default: by --scale)")
+    ap.add_argument("--gamma", type=float, nargs="+", help=f"strains (default {GAMMAS})")
+    ap.add_argument("--kappa", type=float, nargs="+", help=f"bending (default {KAPPAS})")
+    ap.add_argument("--c", type=float, nargs="+", help=f"feedback (default {CS}; 0 added)")
+    ap.add_argument("--seeds", type=int, help="realizations per point (overrides --scale)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="local worker processes (default one per core), or Dask workers")
+    ap.add_argument("--dask", action="store_true", help="run on a Dask LocalCluster")
+    ap.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask cluster")
+    ap.add_argument("--out", default="validation/out", help="tables and figures")
+    ap.add_argument("--runs", default=None, help="run directory (default OUT/feedback_runs)")
+    ap.add_argument("--reduce-only", action="store_true", help="no runs: tables and figures")
+    ap.add_argument("--plot-csv", metavar="CSV", help="only redraw the figures from a summary")
+    ap.add_argument("--smoke", action="store_true", help="seconds (W = 8), for the tests")
+    a = ap.parse_args(argv)
+    if a.seeds is not None and a.seeds < 1:
+        ap.error(f"--seeds must be >= 1, got {a.seeds}")
+    if not a.scale > 0:
+        ap.error(f"--scale must be > 0, got {a.scale}")
+    for g in a.gamma or []:
+        if not 0 < g <= 1:
+            ap.error(f"--gamma must lie in (0, 1], got {g}")
+    os.makedirs(a.out, exist_ok=True)
+    if a.plot_csv:
+        summ = read_summary_csv(a.plot_csv)
+        for e in ("crossover", "stress_drop"):
+            for f in plot(summ, a.out, e):
+                print("wrote", f)
+        return 0
+    runs = a.runs or os.path.join(a.out, "feedback_runs")
+    if a.smoke:
+        specs = [block_spec(8, 0.2, 1e-4, [0.0, 50.0], 2, z0=4.4, z_min=3.0, sigma_min=0.0)]
+    else:
+        specs = plan(a)
+    if not a.reduce_only:
+        run_blocks(specs, runs, workers=a.workers, dask=a.dask, scheduler=a.scheduler,
+                   out=a.out)
+    rows = collect(runs)
+    if not rows:
+        print("no finished run under", runs)
+        return 1
+    summ = summarize(rows)
+    write_csv(rows, os.path.join(a.out, "feedback_shift_realizations.csv"))
+    write_csv(summ, os.path.join(a.out, "feedback_shift_summary.csv"))
+    files = [os.path.join(a.out, f"feedback_shift_{x}.csv") for x in ("realizations", "summary")]
+    for e in ("crossover", "stress_drop"):
+        files += plot(summ, a.out, e)
+    for f in files:
+        print("wrote", f)
+    print(f"\n{'W':>4} {'kappa':>6} {'gamma':>5} {'c':>5} {'n':>2} {'z*(Hb/H=1/2)':>15} "
+          f"{'dz* paired':>16} {'dz* unpaired':>16} {'z*(drop)':>15} {'dz*(drop)':>16}")
+    for s in summ:
+        f = lambda v, e: f"{v:+.3f}+-{e:.3f}"  # noqa: E731
+        print(f"{s['W']:>4} {s['kappa']:>6.0e} {s['gamma']:>5.2f} {s['c']:>5.0f} {s['n']:>2} "
+              f"{f(s['crossover'], s['crossover_sem']):>15} "
+              f"{f(s['crossover_shift'], s['crossover_shift_sem']):>16} "
+              f"{f(s['crossover_shift_unpaired'], s['crossover_shift_unpaired_sem']):>16} "
+              f"{f(s['stress_drop'], s['stress_drop_sem']):>15} "
+              f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']):>16}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
