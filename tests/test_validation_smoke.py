@@ -1,6 +1,7 @@
 """Fast smoke versions of the validation scripts: they run, and their outputs have the
 expected columns and finite values (the real runs are done on purpose, see docs)."""
 import csv
+import math
 import json
 import os
 import sys
@@ -75,3 +76,67 @@ def test_threshold_fit_recovers_a_known_power_law():
     assert fit["n"] == 5  # z >= 3.2 only
     assert abs(fit["z0"] - 3.95) < 1e-3 and abs(fit["b"] - 1.2) < 1e-2
     assert 0 < fit["z0_err"] < 0.05
+
+
+def test_feedback_shift_smoke(tmp_path):
+    import feedback_shift
+
+    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    real = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
+    summ = list(csv.DictReader(open(tmp_path / "feedback_shift_summary.csv")))
+    assert {"W", "gamma", "kappa", "c", "realization", "seed", "crossover", "stress_drop",
+            "peak_nonaffinity", "stop_reason"} <= set(real[0])
+    assert len(real) == 4 and len(summ) == 2
+    # paired design: realization r has one seed at every c
+    by = {(r["c"], r["realization"]): r for r in real}
+    for k in ("0", "1"):
+        assert by[("0.0", k)]["seed"] == by[("50.0", k)]["seed"]
+    assert by[("0.0", "0")]["seed"] != by[("0.0", "1")]["seed"]
+    # the paired shift is the mean of the per-realization differences
+    s50 = next(s for s in summ if float(s["c"]) == 50)
+    d = [float(by[("50.0", k)]["crossover"]) - float(by[("0.0", k)]["crossover"])
+         for k in ("0", "1")]
+    assert float(s50["crossover_shift"]) == pytest.approx(np.mean(d), abs=1e-12)
+    assert float(s50["crossover_shift_sem"]) == pytest.approx(np.std(d, ddof=1) / np.sqrt(2))
+    s0 = next(s for s in summ if float(s["c"]) == 0)
+    assert float(s0["crossover_shift"]) == 0.0
+    assert all(np.isfinite(float(r["crossover"])) for r in real)
+    assert (tmp_path / "feedback_shift_crossover.png").stat().st_size > 5000
+    # a second call runs nothing (resumable) and gives the same tables
+    timings = open(tmp_path / "feedback_shift_timings.csv").read()
+    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    assert open(tmp_path / "feedback_shift_timings.csv").read() == timings
+    assert list(csv.DictReader(open(tmp_path / "feedback_shift_summary.csv"))) == summ
+    # the figures can be redrawn from the summary alone
+    fig = tmp_path / "figs"
+    assert feedback_shift.main(["--plot-csv", str(tmp_path / "feedback_shift_summary.csv"),
+                                "--out", str(fig)]) == 0
+    assert (fig / "feedback_shift_stress_drop.png").stat().st_size > 5000
+
+
+def test_feedback_shift_pairing_removes_the_shared_scatter():
+    """Synthetic z*: realization r has a network offset a_r shared by every c; the paired
+    shift recovers the true shift with the scatter of the noise only, the unpaired one
+    carries the offsets' scatter."""
+    import feedback_shift
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(0, 0.1, 6)      # network-to-network scatter of z*
+    eps = rng.normal(0, 0.002, (2, 6))
+    rows = []
+    for j, (c, shift) in enumerate(((0.0, 0.0), (-50.0, -0.2))):
+        for r in range(6):
+            z = 3.5 + a[r] + shift + eps[j, r]
+            rows.append(dict(W=32, gamma=0.2, kappa=1e-5, z0=3.9, c=c, seed=100 + r,
+                             unconverged=0, crossover=z, stress_drop=z + 0.03,
+                             peak_nonaffinity=math.nan))
+    s = {x["c"]: x for x in feedback_shift.summarize(rows)}[-50.0]
+    d = eps[1] - eps[0]
+    assert s["crossover_shift"] == pytest.approx(-0.2 + d.mean(), abs=1e-12)
+    assert s["crossover_shift_sem"] == pytest.approx(d.std(ddof=1) / np.sqrt(6))
+    assert s["crossover_shift_sem"] < 0.01 < s["crossover_shift_unpaired_sem"]
+    assert s["crossover_shift_n"] == 6
+    # a realization missing at c = 0 is left out of the pairs, not of z*(c)
+    s = {x["c"]: x for x in feedback_shift.summarize(rows[1:])}[-50.0]
+    assert s["crossover_shift_n"] == 5 and s["crossover_n"] == 6
+    assert np.isnan(s["peak_nonaffinity_shift"])

@@ -319,7 +319,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     for a in ax.flat:
         a.axhline(0, color="k", lw=0.5)
         a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
-        if a.lines:
+        if a.get_legend_handles_labels()[0]:
             a.legend(fontsize="small")
     fig.suptitle(f"feedback shift of the transition, z* by {name}; "
                  r"mean $\pm$ 1 s.e. of paired differences over realizations",
