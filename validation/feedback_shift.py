@@ -218,6 +218,26 @@ def summarize(rows) -> list[dict]:
     return out
 
 
+def markdown(summary) -> str:
+    """The summary as markdown tables (for docs/validation.md): one row per point."""
+    f = lambda v, e: "-" if not np.isfinite(v) else (  # noqa: E731
+        f"{v:+.3f} ± {e:.3f}" if np.isfinite(e) else f"{v:+.3f}")
+    g = lambda v, e: "-" if not np.isfinite(v) else (  # noqa: E731
+        f"{v:.3f} ± {e:.3f}" if np.isfinite(e) else f"{v:.3f}")
+    lines = ["| W | kappa | gamma | c | runs | z* crossover | Δz* crossover (paired) | "
+             "Δz* unpaired | z* stress drop | Δz* stress drop (paired) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for s in summary:
+        lines.append(
+            f"| {s['W']} | {s['kappa']:g} | {s['gamma']:g} | {s['c']:g} | {s['n']} | "
+            f"{g(s['crossover'], s['crossover_sem'])} | "
+            f"{f(s['crossover_shift'], s['crossover_shift_sem']) if s['c'] else ''} | "
+            f"{f(s['crossover_shift_unpaired'], s['crossover_shift_unpaired_sem']) if s['c'] else ''} | "
+            f"{g(s['stress_drop'], s['stress_drop_sem'])} | "
+            f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']) if s['c'] else ''} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_csv(rows, path):
     cols = list(rows[0]) if rows else []
     with open(path + ".tmp", "w", newline="") as f:
@@ -276,7 +296,8 @@ def plot(summary, out, est="crossover") -> list[str]:
                      key=lambda s: s["gamma"])
         if sel:
             n = "/".join(str(s[f"{est}_shift_n"]) for s in sel)
-            eb(a, [s["gamma"] for s in sel], sel, color=col.get(c, "k"),
+            # a small offset per c so that the error bars do not hide each other
+            eb(a, [s["gamma"] + 0.003 * c / 50 for s in sel], sel, color=col.get(c, "k"),
                label=f"$c = {c:g}$ (pairs: {n})")
     a.set_xlabel(LABELS["gamma"])
     a.set_title(rf"(a) $W = {W0}$, $\kappa = {tex_number(k0)}$", fontsize="medium")
@@ -286,7 +307,7 @@ def plot(summary, out, est="crossover") -> list[str]:
         for k, ls in ((k0, "-"), (1e-4, ":")):
             sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W0, k, g)),
                          key=lambda s: s["c"])
-            if sel and g in (0.2, 0.3):
+            if g in (0.2, 0.3) and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
                 eb(a, [s["c"] for s in sel], sel, ls=ls,
                    label=rf"$\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
     a.set_xlabel(r"$c$ [$1/\mu$]")
@@ -298,7 +319,8 @@ def plot(summary, out, est="crossover") -> list[str]:
             sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k, c)),
                          key=lambda s: s["gamma"])
             if sel:
-                eb(a, [s["gamma"] for s in sel], sel, color=col[c], ls=ls,
+                eb(a, [s["gamma"] + (0.003 if k > 1e-5 else 0) for s in sel], sel,
+                   color=col[c], ls=ls,
                    label=rf"$c = {c:g}$, $\kappa = {tex_number(k)}$")
     a.set_xlabel(LABELS["gamma"])
     a.set_title(rf"(c) bending stiffness, $W = {W0}$", fontsize="medium")
@@ -398,7 +420,10 @@ def main(argv=None) -> int:
     summ = summarize(rows)
     write_csv(rows, os.path.join(a.out, "feedback_shift_realizations.csv"))
     write_csv(summ, os.path.join(a.out, "feedback_shift_summary.csv"))
-    files = [os.path.join(a.out, f"feedback_shift_{x}.csv") for x in ("realizations", "summary")]
+    with open(os.path.join(a.out, "feedback_shift_tables.md"), "w") as fh:
+        fh.write(markdown(summ))
+    files = [os.path.join(a.out, f"feedback_shift_{x}") for x in
+             ("realizations.csv", "summary.csv", "tables.md")]
     for e in ("crossover", "stress_drop"):
         files += plot(summ, a.out, e)
     for f in files:
