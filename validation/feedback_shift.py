@@ -131,18 +131,26 @@ def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=Non
             w.writerow(["date", "block", "n_runs", "executed", "failed", "wall_s",
                         "cpu_children_s", "workers", "executor"])
         if dask or scheduler is not None:
-            # one cluster for all blocks; the blocks are submitted one after another (each
-            # sweep's runs in parallel); for a big cluster run several calls of this script
-            # with disjoint --gamma/--kappa selections
+            # one cluster for all blocks, and every block submitted at once (one thread per
+            # block waits for its sweep): the cluster sees all runs of the study together,
+            # so a block's slowest run does not hold back the next block
+            from concurrent.futures import ThreadPoolExecutor
+
             with _dask_client(dask, scheduler, workers or (os.cpu_count() or 1), None) as cl:
-                for spec in specs:
-                    t0 = time.perf_counter()
+                t0 = time.perf_counter()
+
+                def one(spec):
                     rep = run_sweep(spec, block_dir(runs, spec), client=cl)
-                    w.writerow([time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                os.path.basename(block_dir(runs, spec)), len(rep.runs),
-                                len(rep.executed), len(rep.failed),
-                                f"{time.perf_counter() - t0:.1f}", "", "", "dask"])
-                    fh.flush()
+                    return spec, rep, time.perf_counter() - t0
+
+                with ThreadPoolExecutor(max_workers=max(1, len(specs))) as ex:
+                    for spec, rep, wall in ex.map(one, specs):
+                        if rep.executed or rep.failed:
+                            w.writerow([time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                        os.path.basename(block_dir(runs, spec)), len(rep.runs),
+                                        len(rep.executed), len(rep.failed), f"{wall:.1f}", "",
+                                        "", "dask (wall: since the start of all blocks)"])
+                            fh.flush()
             return
         for spec in specs:
             t0, c0 = time.perf_counter(), _children_cpu()
