@@ -24,8 +24,9 @@ errors in quadrature) is written beside it.
 out bending dominated at kappa = 1e-4, so z0 = 4.2 there), z_min below the lowest z* expected
 (c = -50), and a run stops early once sigma_xy < ``sigma_min`` = 1e-3 of the starting stress
 at W = 32 (measured: 2.0e-3, 3.8e-3, 8.4e-3, 1.9e-2 at gamma = 0.05, 0.1, 0.2, 0.3), by
-which point every run that crosses over has crossed (the stress after the drop is a
-bending stress, H_bend/H_total ~ 1).  The expensive events below the transition (a slack
+which point every run of the study that crossed over had done so (the stress after the drop
+is a bending stress, H_bend/H_total ~ 1); a run stopped before its crossing would show NaN,
+not a biased z*.  The expensive events below the transition (a slack
 network creeping, docs/performance.md) are therefore not computed.
 
 Resumable: each block is an ordinary sweep directory under ``--runs``; a finished run is
