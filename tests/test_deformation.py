@@ -332,9 +332,10 @@ def test_cli_shear_and_sever_with_mode(tmp_path, capsys):
 
 
 def test_sweep_passes_the_mode_through(tmp_path):
-    """sweep.py is not changed: `mode` is a SeverParams field, so a sever sweep takes it as
-    an option and its runs record it."""
-    from quasistatic.sweep import PROTOCOLS, _sever_info
+    """The sweep needs no change: `mode` is a SeverParams field, so a sever sweep takes it
+    as an option and its runs record it."""
+    from quasistatic.sweep import PROTOCOLS
+    from quasistatic.sweep.protocols import _sever_info
 
     assert "mode" in _sever_info().option_keys
     out = tmp_path / "r.h5"
