@@ -75,3 +75,68 @@ def test_threshold_fit_recovers_a_known_power_law():
     assert fit["n"] == 5  # z >= 3.2 only
     assert abs(fit["z0"] - 3.95) < 1e-3 and abs(fit["b"] - 1.2) < 1e-2
     assert 0 < fit["z0_err"] < 0.05
+
+
+def test_critical_exponents_smoke(tmp_path):
+    import critical_exponents
+    import critical_exponents_analysis as cea
+
+    assert critical_exponents.main(["--smoke", "--out", str(tmp_path)]) == 0
+    rows = cea.load(str(tmp_path))
+    assert len(rows) == 2
+    for r in rows:
+        assert 0.05 < r["gamma_c"] < 1.0
+        # kappa = 0: rigid (K > 0) just above the onset, K grows with the strain on the whole
+        K0 = np.asarray(r["kappa0"]["K"])
+        assert np.all(K0 > 0) and K0[-1] > K0[0]
+        for k in (1e-5, 1e-4):
+            d = r[f"kappa={k:g}"]
+            dg, K = np.asarray(d["dgamma"]), np.asarray(d["K"])
+            # with bending: stiff everywhere, bending-dominated (K of order kappa) far below
+            # gamma_c, stretching-dominated above (K of the kappa = 0 curve)
+            assert np.all(K > 0) and K[0] < 100 * k and K[-1] > 0.5 * K0[-1]
+    assert cea.main(["--out", str(tmp_path), "--boot", "3"]) == 0
+    assert (tmp_path / "critical_exponents.png").stat().st_size > 5000
+    res = json.load(open(tmp_path / "critical_exponents.json"))
+    assert np.isfinite(res["f"][0]) and np.isfinite(res["phi_collapse"])
+
+
+def test_collapse_recovers_known_exponents():
+    """The collapse and slope estimators on synthetic data that obey the scaling form
+    K = |dg|^f G(kappa/|dg|^phi) exactly, with G+(s) = 1 + s^(f/phi), G-(s) = s + s^(f/phi)."""
+    import critical_exponents_analysis as cea
+
+    f, phi = 0.8, 2.4
+    dg = np.geomspace(1e-3, 0.2, 12)
+    kappas = [1e-6, 1e-5, 1e-4, 1e-3]
+    ens = {0.0: (dg, dg ** f)}
+    for k in kappas:
+        signed = np.concatenate([-dg[::-1], dg])
+        a = np.abs(signed)
+        s = k / a ** phi
+        G = np.where(signed > 0, 1 + s ** (f / phi), s + s ** (f / phi))
+        ens[k] = (signed, a ** f * G)
+    assert abs(cea.slope(dg, dg ** f, 1e-2, 0.2) - f) < 1e-12
+    assert cea.collapse_cost(ens, kappas, f, phi) < 1e-3
+    p_best, _ = cea.best_phi(ens, kappas, f)
+    assert abs(p_best - phi) < 0.05
+    assert cea.collapse_cost(ens, kappas, f, phi + 0.5) > 10 * cea.collapse_cost(ens, kappas, f, phi)
+
+
+def test_nonaffinity_definitions_smoke(tmp_path):
+    import nonaffinity_definitions as nd
+
+    assert nd.main(["--smoke", "--out", str(tmp_path)]) == 0
+    run = json.load(open(tmp_path / "nonaffinity_definitions.json"))["runs"][0]
+    c = run["curves"]
+    # the replay rebuilds each record's topology from the run's severed/pruned lists and
+    # re-relaxes: it must land on the run's own minima (stress and the package's Gamma)
+    assert run["replay_max_rel_dev_sigma"] < 1e-4
+    g_run, g_rep = np.asarray(c["Gamma_run"]), np.asarray(c["Gamma_mean"])
+    ok = np.isfinite(g_run) & (np.asarray(c["sigma_run"]) > 1e-8)
+    # Gamma also, except near the end, where the nearly floppy network's minimum is
+    # degenerate in the zero-energy displacements (Gamma differs by ~1 %, sigma does not)
+    close = np.isclose(g_rep[ok], g_run[ok], rtol=1e-4)
+    assert ok.sum() > 3 and close.mean() > 0.8
+    assert np.isfinite(run["loc"]["z_star_drop"])
+    assert (tmp_path / "nonaffinity_definitions.png").stat().st_size > 5000
