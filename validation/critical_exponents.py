@@ -143,6 +143,25 @@ def realization(W, z, seed, conv, kappas, dgs, gc_stored, rtol):
     return out
 
 
+def extend_kappa0(r, dg_hi, n_hi):
+    """Add kappa = 0 strains beyond the main grid, dgamma in (dg_max, dg_hi] (``n_hi`` log-spaced
+    points), to a finished realization ``r``: cold relaxation from the affine state at
+    gamma_c + dg_max (its K set beside the warm-path K at the same strain: a check that the
+    rigid-side minimum does not depend on the path), then warm-started upwards."""
+    t0 = time.process_time()
+    net = qs.make_network(r["W"], r["z_target"], kappa=0.0, gamma=0.0, seed=r["seed"],
+                          z_convention=r["z_convention"])
+    gc = r["gamma_c"]
+    dg_max = max(r["kappa0"]["dgamma"])
+    dgs = np.geomspace(dg_max, dg_hi, n_hi + 1)
+    K, conv, sig = path(net, gc + dgs, net.x, 0.0)
+    r["kappa0_high"] = dict(dgamma=dgs[1:].tolist(), K=K[1:], converged=conv[1:],
+                            sigma_xy=sig[1:], K_cold_at_dg_max=K[0],
+                            K_warm_at_dg_max=r["kappa0"]["K"][-1])
+    r["cpu_seconds_extend"] = time.process_time() - t0
+    return r
+
+
 def stored_onsets(path_, W, z, conv):
     """{seed: onset} of the kappa = 0 samples in a phase-boundary samples.jsonl."""
     res = {}
@@ -173,6 +192,10 @@ def main(argv=None):
                     help="phase_boundary samples with kappa = 0 onsets to start from")
     ap.add_argument("--out", default="validation/out_exponents")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--extend", type=float, default=None, metavar="DG_HI",
+                    help="only add kappa = 0 strains up to gamma_c + DG_HI (e.g. 1.0) to the "
+                         "realizations in OUT that lack them (see extend_kappa0)")
+    ap.add_argument("--extend-points", type=int, default=4)
     ap.add_argument("--smoke", action="store_true", help="W = 16, two seeds, 2 kappas")
     a = ap.parse_args(argv)
     if a.smoke:
@@ -188,6 +211,20 @@ def main(argv=None):
         ap.error(f"--kappas must be finite and > 0, got {a.kappas}")
     os.makedirs(a.out, exist_ok=True)
     jsonl = os.path.join(a.out, "critical_exponents_samples.jsonl")
+    if a.extend is not None:
+        with open(jsonl) as f:
+            rows = [json.loads(line) for line in f if line.strip()]
+        for r in rows:
+            if "error" not in r and "kappa0_high" not in r:
+                extend_kappa0(r, a.extend, a.extend_points)
+                print(f"seed {r['seed']}: K(dg_max) cold {r['kappa0_high']['K_cold_at_dg_max']:.6g}"
+                      f" warm {r['kappa0_high']['K_warm_at_dg_max']:.6g}; "
+                      f"{r['cpu_seconds_extend']:.0f} s CPU", flush=True)
+                tmp = jsonl + ".tmp"  # rewrite atomically after every realization
+                with open(tmp, "w") as f:
+                    f.writelines(json.dumps(x) + "\n" for x in rows)
+                os.replace(tmp, jsonl)
+        return 0
     done = set()
     if os.path.exists(jsonl):
         if not a.resume:

@@ -37,7 +37,8 @@ import numpy as np
 #: nu = 1.3 +- 0.2 from the finite-size scaling of the nonaffinity; hyperscaling f = d nu - 2.
 PUBLISHED = dict(f=0.73, f_err=0.04, phi=2.26, phi_err=0.09, nu=1.3, nu_err=0.2,
                  source="Shivers et al., PRL 122, 188003 (2019)")
-F_WINDOWS = [(1e-3, 0.2), (3e-3, 0.2), (1e-2, 0.2), (1e-2, 0.1), (3e-3, 3e-2), (3e-2, 0.2)]
+F_WINDOWS = [(1e-3, 0.2), (3e-3, 0.2), (1e-2, 0.2), (1e-2, 0.1), (3e-3, 3e-2), (3e-2, 0.2),
+             (1e-2, 1.0), (0.1, 1.0), (0.2, 1.0)]
 F_WINDOW_MAIN = (1e-2, 0.2)
 BELOW_WINDOWS = [(1e-2, 0.2), (2e-2, 0.2), (1e-2, 0.1)]
 BELOW_WINDOW_MAIN = (1e-2, 0.2)
@@ -71,10 +72,20 @@ def mean_sem(v):
     return float(v.mean()), float(v.std(ddof=1) / math.sqrt(len(v))), len(v)
 
 
-def f_of(r, window):
+def kappa0_curve(r):
+    """(dgamma, K, converged) at kappa = 0 above gamma_c, the main grid and, when present,
+    the extension to larger strains (``critical_exponents.py --extend``)."""
     d = r["kappa0"]
-    ok = np.asarray(d["converged"], bool)
-    return slope(np.asarray(d["dgamma"])[ok], np.asarray(d["K"])[ok], *window)
+    dg, K, c = list(d["dgamma"]), list(d["K"]), list(d["converged"])
+    if "kappa0_high" in r:
+        h = r["kappa0_high"]
+        dg, K, c = dg + h["dgamma"], K + h["K"], c + h["converged"]
+    return np.asarray(dg), np.asarray(K), np.asarray(c, bool)
+
+
+def f_of(r, window):
+    dg, K, ok = kappa0_curve(r)
+    return slope(dg[ok], K[ok], *window)
 
 
 def below_slope(r, kappa, window):
@@ -104,11 +115,46 @@ def ensemble(rows, kappas):
         key = "kappa0" if k == 0.0 else f"kappa={k:g}"
         acc = {}
         for r in rows:
-            for d, K in zip(r[key]["dgamma"], r[key]["K"]):
+            dgs, Ks = (kappa0_curve(r)[:2] if k == 0.0 else (r[key]["dgamma"], r[key]["K"]))
+            for d, K in zip(dgs, Ks):
                 acc.setdefault(round(d, 12), []).append(np.log(K) if K > 0 else np.nan)
         dg = np.array(sorted(acc))
         res[k] = (dg, np.exp(np.array([np.nanmean(acc[d]) for d in dg])))
     return res
+
+
+def ensemble_mean_gc(rows, kappas):
+    """The other reference point: arithmetic means over realizations of K at fixed strain
+    gamma = <gamma_c> + dgamma (what Shivers et al. 2019 use for their collapse: "the mean of
+    the resulting distribution, <gamma_c>, for our scaling analysis").  Each realization's
+    curve is interpolated in (gamma, log K); at kappa = 0, K = 0 below its own gamma_c and
+    K(gamma_c + dg_min) between gamma_c and gamma_c + dg_min (the jump of K at the onset).
+    Only dgamma where every realization's curve covers the strain is kept."""
+    gbar = float(np.mean([r["gamma_c"] for r in rows]))
+    res = {}
+    for k in [0.0] + list(kappas):
+        key = "kappa0" if k == 0.0 else f"kappa={k:g}"
+        grid = np.asarray(kappa0_curve(rows[0])[0] if k == 0.0 else rows[0][key]["dgamma"])
+        vals = []
+        for r in rows:
+            if k == 0.0:
+                dg, K, _ = kappa0_curve(r)
+            else:
+                dg, K = np.asarray(r[key]["dgamma"]), np.asarray(r[key]["K"])
+            g = r["gamma_c"] + dg
+            o = np.argsort(g)
+            g, K = g[o], K[o]
+            t = gbar + grid
+            v = np.exp(np.interp(t, g, np.log(np.maximum(K, 1e-300))))
+            v[(t < g[0]) | (t > g[-1])] = np.nan
+            if k == 0.0:
+                v[t < r["gamma_c"]] = 0.0
+                v[(t >= r["gamma_c"]) & (t < g[0])] = K[0]
+            vals.append(v)
+        vals = np.array(vals)
+        keep = np.all(np.isfinite(vals), axis=0)
+        res[k] = (grid[keep], vals[:, keep].mean(axis=0))
+    return res, gbar
 
 
 def collapse_cost(ens, kappas, f, phi, dg_max=0.2):
@@ -192,14 +238,30 @@ def analyse(rows, n_boot=200, seed=0):
     res["phi_gc_low"] = mean_sem(f_main / s_gc_low)
     res["phi_two_routes"] = mean_sem(0.5 * (phi1 + phi2))
     ens = ensemble(rows, kappas)
+    jump = []
+    for r in rows:
+        dg, K, _ = kappa0_curve(r)
+        jump.append(K[np.argmin(dg)] / np.interp(0.2, dg, K))
+    res["K_smallest_over_K_at_0.2"] = mean_sem(jump)
     res["f_ensemble"] = slope(ens[0.0][0], ens[0.0][1], *F_WINDOW_MAIN)
     res["phi_collapse"], res["collapse_cost"] = best_phi(ens, kappas, res["f"][0])
     res["phi_collapse_published_f"], _ = best_phi(ens, kappas, PUBLISHED["f"])
     res["collapse_cost_published"] = collapse_cost(ens, kappas, PUBLISHED["f"], PUBLISHED["phi"])
+    # the same from the ensemble at fixed strain around <gamma_c>
+    em, gbar = ensemble_mean_gc(rows, kappas)
+    res["mean_gc"] = gbar
+    res["f_mean_gc_windows"] = {f"{a:g}-{b:g}": slope(em[0.0][0], em[0.0][1], a, b)
+                                for a, b in F_WINDOWS}
+    fm = res["f_mean_gc_windows"][f"{F_WINDOW_MAIN[0]:g}-{F_WINDOW_MAIN[1]:g}"]
+    res["f_mean_gc"] = fm
+    res["phi_collapse_mean_gc"], res["collapse_cost_mean_gc"] = best_phi(em, kappas, fm)
+    res["collapse_cost_mean_gc_published"] = collapse_cost(em, kappas, PUBLISHED["f"],
+                                                           PUBLISHED["phi"])
+    res["_ens_mean_gc"] = {str(k): (v[0].tolist(), v[1].tolist()) for k, v in em.items()}
     fj, pj, cj = best_f_phi(ens, kappas)
     res["joint_f"], res["joint_phi"], res["joint_cost"] = fj, pj, cj
     rng = np.random.default_rng(seed)
-    bp, bf, bpj = [], [], []
+    bp, bf, bpj, bfm, bpm = [], [], [], [], []
     for _ in range(n_boot):
         idx = rng.integers(0, len(rows), len(rows))
         sub = [rows[i] for i in idx]
@@ -207,8 +269,14 @@ def analyse(rows, n_boot=200, seed=0):
         fb = float(np.nanmean(f_main[idx]))
         bp.append(best_phi(e, kappas, fb)[0])
         bf.append(slope(e[0.0][0], e[0.0][1], *F_WINDOW_MAIN))
+        em_b, _ = ensemble_mean_gc(sub, kappas)
+        fmb = slope(em_b[0.0][0], em_b[0.0][1], *F_WINDOW_MAIN)
+        bfm.append(fmb)
+        bpm.append(best_phi(em_b, kappas, fmb)[0])
     res["phi_collapse_boot_sd"] = float(np.std(bp, ddof=1))
     res["f_ensemble_boot_sd"] = float(np.std(bf, ddof=1))
+    res["f_mean_gc_boot_sd"] = float(np.nanstd(bfm, ddof=1))
+    res["phi_collapse_mean_gc_boot_sd"] = float(np.nanstd(bpm, ddof=1))
     res["hyperscaling_nu"] = (res["f"][0] + 2) / 2  # f = d nu - 2, d = 2
     res["published"] = PUBLISHED
     res["_ens"] = {str(k): (v[0].tolist(), v[1].tolist()) for k, v in ens.items()}
@@ -225,7 +293,7 @@ def plot(rows, res, path):
     fig, ax = plt.subplots(2, 3, figsize=(14, 8.5))
     a = ax[0, 0]
     for r in rows:
-        a.loglog(r["kappa0"]["dgamma"], r["kappa0"]["K"], color="0.75", lw=0.8)
+        a.loglog(*kappa0_curve(r)[:2], color="0.75", lw=0.8)
     dg, K = ens[0.0]
     a.loglog(dg, K, "ko-", ms=4, label="geometric mean")
     f = res["f"][0]
@@ -308,6 +376,49 @@ def plot(rows, res, path):
     plt.close(fig)
 
 
+def plot_mean_gc(res, path):
+    """K at kappa = 0 and the collapse for the ensemble at fixed strain around <gamma_c>."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    em = {float(k): (np.asarray(v[0]), np.asarray(v[1])) for k, v in res["_ens_mean_gc"].items()}
+    kappas = res["kappas"]
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.6))
+    dg, K = em[0.0]
+    s = dg > 0
+    ax[0].loglog(dg[s], K[s], "ko-", ms=4, label="kappa = 0")
+    for i, k in enumerate(kappas):
+        d, Kk = em[k]
+        ax[0].loglog(d[d > 0], Kk[d > 0], "-", color=f"C{i}", lw=1, label=f"kappa = {k:g}")
+    f = res["f_mean_gc"]
+    xs = np.geomspace(*F_WINDOW_MAIN, 10)
+    ax[0].loglog(xs, 1.5 * np.interp(0.2, dg[s], K[s]) * (xs / 0.2) ** f, "r-",
+                 label=f"slope {f:.2f} (fit {F_WINDOW_MAIN[0]:g}-{F_WINDOW_MAIN[1]:g})")
+    ax[0].set_xlabel(r"$\gamma - \langle\gamma_c\rangle$")
+    ax[0].set_ylabel(r"$\langle K \rangle$ ($\mu/l_0$)")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title(f"(a) mean K at fixed strain, <gamma_c> = {res['mean_gc']:.4f}", fontsize=9)
+    for a, (f, phi, t) in zip(ax[1:], [
+            (res["f_mean_gc"], res["phi_collapse_mean_gc"], "(b) best collapse: f = {:.2f}, phi = {:.2f}"),
+            (PUBLISHED["f"], PUBLISHED["phi"], "(c) published: f = {:.2f}, phi = {:.2f}")]):
+        for i, k in enumerate(kappas):
+            d, Kk = em[k]
+            for sign, mk in ((+1, "o"), (-1, "s")):
+                sel = (np.sign(d) == sign) & (Kk > 0)
+                ad = np.abs(d[sel])
+                a.loglog(k / ad ** phi, Kk[sel] / ad ** f, mk, color=f"C{i}", ms=4,
+                         mfc=f"C{i}" if sign > 0 else "none",
+                         label=f"kappa = {k:g}" if sign > 0 else None)
+        a.set_xlabel(r"$\kappa/|\gamma - \langle\gamma_c\rangle|^\phi$")
+        a.set_ylabel(r"$\langle K\rangle/|\gamma - \langle\gamma_c\rangle|^f$")
+        a.set_title(t.format(f, phi) + "; filled above, open below", fontsize=9)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="validation/out_exponents")
@@ -323,6 +434,7 @@ def main(argv=None):
     for d in dirs:
         os.makedirs(d, exist_ok=True)
         plot(rows, res, os.path.join(d, "critical_exponents.png"))
+        plot_mean_gc(res, os.path.join(d, "critical_exponents_mean_gc.png"))
         with open(os.path.join(d, "critical_exponents_ensemble.csv"), "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["kappa", "dgamma", "K_geometric_mean", "n_realizations"])
@@ -330,7 +442,7 @@ def main(argv=None):
                 for x, y in zip(dg, K):
                     w.writerow([k, f"{x:.6g}", f"{y:.6g}", res["n"]])
     with open(os.path.join(a.out, "critical_exponents.json"), "w") as f:
-        json.dump({k: v for k, v in res.items() if k != "_ens"}, f, indent=1)
+        json.dump({k: v for k, v in res.items() if not k.startswith("_")}, f, indent=1)
     show = {k: v for k, v in res.items() if not k.startswith("_") and "per_sample" not in k}
     print(json.dumps(show, indent=1))
     return 0
