@@ -192,7 +192,7 @@ def best_phi(ens, kappas, f, grid=np.linspace(1.2, 4.0, 281)):
     return float(grid[i]), float(c[i])
 
 
-def best_f_phi(ens, kappas, fgrid=np.linspace(0.3, 1.3, 51), pgrid=np.linspace(1.2, 4.0, 141)):
+def best_f_phi(ens, kappas, fgrid=np.linspace(0.05, 1.3, 51), pgrid=np.linspace(1.2, 4.0, 141)):
     best = (math.inf, math.nan, math.nan)
     for f in fgrid:
         for p in pgrid:
