@@ -42,6 +42,9 @@ F_WINDOWS = [(1e-3, 0.2), (3e-3, 0.2), (1e-2, 0.2), (1e-2, 0.1), (3e-3, 3e-2), (
 F_WINDOW_MAIN = (1e-2, 0.2)
 BELOW_WINDOWS = [(1e-2, 0.2), (2e-2, 0.2), (1e-2, 0.1)]
 BELOW_WINDOW_MAIN = (1e-2, 0.2)
+#: points whose relaxation stopped at the iteration cap (``converged`` = 0) are left out of
+#: every fit and mean unless ``--include-unconverged``
+INCLUDE_UNCONVERGED = False
 
 
 def load(out):
@@ -91,7 +94,7 @@ def f_of(r, window):
 def below_slope(r, kappa, window):
     d = r[f"kappa={kappa:g}"]
     dg = np.asarray(d["dgamma"])
-    K = np.asarray(d["K"])
+    K = np.where(np.asarray(d["converged"], bool) | INCLUDE_UNCONVERGED, d["K"], np.nan)
     sel = dg < 0
     return slope(-dg[sel], K[sel] / kappa, *window)
 
@@ -102,7 +105,8 @@ def K_at_gc(r, kappas):
         d = r[f"kappa={k:g}"]
         dg = np.asarray(d["dgamma"])
         i = int(np.argmin(np.abs(dg)))
-        out.append(d["K"][i] if abs(dg[i]) < 1e-12 else math.nan)
+        ok = abs(dg[i]) < 1e-12 and (d["converged"][i] or INCLUDE_UNCONVERGED)
+        out.append(d["K"][i] if ok else math.nan)
     return np.asarray(out, float)
 
 
@@ -115,8 +119,13 @@ def ensemble(rows, kappas):
         key = "kappa0" if k == 0.0 else f"kappa={k:g}"
         acc = {}
         for r in rows:
-            dgs, Ks = (kappa0_curve(r)[:2] if k == 0.0 else (r[key]["dgamma"], r[key]["K"]))
-            for d, K in zip(dgs, Ks):
+            if k == 0.0:
+                dgs, Ks, cs = kappa0_curve(r)
+            else:
+                dgs, Ks, cs = r[key]["dgamma"], r[key]["K"], r[key]["converged"]
+            for d, K, c in zip(dgs, Ks, cs):
+                if not (c or INCLUDE_UNCONVERGED):
+                    K = np.nan  # a relaxation stopped at the iteration cap
                 acc.setdefault(round(d, 12), []).append(np.log(K) if K > 0 else np.nan)
         dg = np.array(sorted(acc))
         res[k] = (dg, np.exp(np.array([np.nanmean(acc[d]) for d in dg])))
@@ -225,11 +234,9 @@ def analyse(rows, n_boot=200, seed=0):
     res["phi_below"] = mean_sem(phi1)
     lk = np.log(kappas)
     kgc = np.array([K_at_gc(r, kappas) for r in rows])
-    s_gc = np.array([np.polyfit(lk, np.log(k), 1)[0] if np.all(k > 0) else math.nan
-                     for k in kgc])
+    s_gc = np.array([slope(kappas, k, 0, np.inf) for k in kgc])
     # the two smallest-kappa decades only (closest to the kappa -> 0 limit)
-    s_gc_low = np.array([np.polyfit(lk[:3], np.log(k[:3]), 1)[0] if np.all(k[:3] > 0)
-                         else math.nan for k in kgc]) if len(kappas) >= 3 else s_gc
+    s_gc_low = np.array([slope(kappas[:3], k[:3], 0, np.inf) for k in kgc])
     res["Kgc_slope"] = mean_sem(s_gc)
     res["Kgc_slope_low"] = mean_sem(s_gc_low)
     phi2 = f_main / s_gc
@@ -424,7 +431,10 @@ def main(argv=None):
     ap.add_argument("--out", default="validation/out_exponents")
     ap.add_argument("--figures", default=None, help="also copy figure and CSV there")
     ap.add_argument("--boot", type=int, default=200)
+    ap.add_argument("--include-unconverged", action="store_true")
     a = ap.parse_args(argv)
+    global INCLUDE_UNCONVERGED
+    INCLUDE_UNCONVERGED = a.include_unconverged
     rows = load(a.out)
     if len(rows) < 2:
         print("need at least 2 realizations", file=sys.stderr)
