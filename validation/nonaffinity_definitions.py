@@ -144,6 +144,67 @@ def locate(curves: dict) -> dict:
     return loc
 
 
+def near_peak(curves, loc, key, half=0.15, z_star="z_star_drop"):
+    """A peak of ``key`` at the transition? Returns (z of the maximum within
+    ``|z - z*| <= half``, NaN when that maximum is at the window's edge, i.e. no local peak),
+    and its height relative to the median on the stretching side (z > z* + half) and on the
+    bending side just below (z* - 3 half < z < z* - half)."""
+    z = np.asarray(curves["z"])
+    y = np.asarray(curves[key], float)
+    zs = loc[z_star]
+    if not math.isfinite(zs):
+        return math.nan, math.nan, math.nan
+    w = np.abs(z - zs) <= half
+    zp = peak_location(z[w], y[w])
+    top = float(np.nanmax(y[w])) if w.any() else math.nan
+    above = y[z > zs + half]
+    below = y[(z < zs - half) & (z > zs - 3 * half)]
+    r_above = top / float(np.nanmedian(above)) if len(above) else math.nan
+    r_below = top / float(np.nanmedian(below)) if len(below) else math.nan
+    return zp, r_above, r_below
+
+
+def summarize(runs) -> list[dict]:
+    """Per definition: mean +- s.e. over runs of the global maximum (z > final collapse),
+    the fraction of runs with a local peak within 0.15 of z*, and the peak's prominence."""
+    from quasistatic.transition import mean_sem
+
+    out = []
+    zd = [r["loc"]["z_star_drop"] for r in runs]
+    zc = [r["loc"]["z_star_crossover"] for r in runs]
+    for k in DEFS:
+        near = [near_peak(r["curves"], r["loc"], k) for r in runs]
+        gl = [r["loc"][f"peak_{k}"] for r in runs]
+        m, s, n = mean_sem(gl)
+        nz = [x[0] for x in near]
+        out.append(dict(definition=k, z_max=m, z_max_sem=s, n=n,
+                        z_max_minus_zstar=mean_sem(np.asarray(gl) - np.asarray(zd))[0],
+                        local_peak_at_zstar=int(np.sum(np.isfinite(nz))), runs=len(runs),
+                        z_local_peak=mean_sem(nz)[0],
+                        height_over_stretching_side=float(np.nanmedian([x[1] for x in near])),
+                        height_over_bending_side=float(np.nanmedian([x[2] for x in near]))))
+    out.append(dict(definition="z*_stress_drop", z_max=mean_sem(zd)[0], z_max_sem=mean_sem(zd)[1],
+                    n=len(zd)))
+    out.append(dict(definition="z*_crossover", z_max=mean_sem(zc)[0], z_max_sem=mean_sem(zc)[1],
+                    n=len(zc)))
+    return out
+
+
+def write_summary(runs, out_dir):
+    import csv
+
+    rows = summarize(runs)
+    with open(os.path.join(out_dir, "nonaffinity_definitions_summary.csv"), "w",
+              newline="") as f:
+        w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
+        w.writeheader()
+        w.writerows(rows)
+    for r in rows:
+        print("  ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
+                        for k, v in r.items()))
+    return rows
+
+
 def plot(runs, path):
     import matplotlib
     matplotlib.use("Agg")
@@ -170,6 +231,11 @@ def plot(runs, path):
             pk = r["loc"].get(f"peak_{key}")
             if pk is not None and math.isfinite(pk):
                 ax.plot([pk], [np.interp(pk, z[::-1], y[::-1])], "v", color=c, ms=6)
+            if key != "sigma_xy":
+                zl = near_peak(r["curves"], r["loc"], key)[0]
+                if math.isfinite(zl):
+                    ax.plot([zl], [np.interp(zl, z[::-1], y[::-1])], "o", color=c, ms=6,
+                            mfc="none")
         if logy:
             ax.set_yscale("log")
         ax.set_ylabel(label)
@@ -178,7 +244,8 @@ def plot(runs, path):
         ax.set_xlabel("z (pruned network)")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"c = 0 severing, W = {runs[0]['W']}, gamma = {runs[0]['gamma']}, "
-                 f"kappa = {runs[0]['kappa']:g}: dotted = stress drop z*, triangles = maxima")
+                 f"kappa = {runs[0]['kappa']:g}: dotted = stress drop z*, triangles = maximum over the run "
+                 f"(before the final collapse), circles = local maximum within 0.15 of z*")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -200,7 +267,9 @@ def main(argv=None):
     js = os.path.join(a.out, "nonaffinity_definitions.json")
     if a.plot:
         with open(js) as f:
-            plot(json.load(f)["runs"], os.path.join(a.out, "nonaffinity_definitions.png"))
+            runs = json.load(f)["runs"]
+        plot(runs, os.path.join(a.out, "nonaffinity_definitions.png"))
+        write_summary(runs, a.out)
         return 0
     if a.smoke:
         a.W, a.seeds, a.z0, a.z_min, a.kappa = 8, 1, 4.0, 3.0, 1e-4
@@ -236,6 +305,7 @@ def main(argv=None):
         with open(js, "w") as f:
             json.dump(dict(runs=runs), f)
     plot(runs, os.path.join(a.out, "nonaffinity_definitions.png"))
+    write_summary(runs, a.out)
     return 0
 
 
