@@ -82,8 +82,8 @@ def replay(res, p: SeverParams) -> dict:
             if row["severed"] >= 0:
                 active[row["severed"]] = False
             active[np.asarray(res.pruned[i], int)] = False
-        if not row["relaxed"]:
-            continue
+        if not row["relaxed"] or not active.any():
+            continue  # not a record, or nothing left (the run's last row; no observable)
         n = Network(net.lattice, active.copy(), p.gamma, p.mu, p.kappa, x.copy())
         m = n.model()
         opts = dict(kappa_continuation=True) if (i == 0 and p.kappa > 0) else {}
@@ -144,11 +144,13 @@ def locate(curves: dict) -> dict:
     return loc
 
 
-def near_peak(curves, loc, key, half=0.15, z_star="z_star_drop"):
-    """A peak of ``key`` at the transition? Returns (z of the maximum within
-    ``|z - z*| <= half``, NaN when that maximum is at the window's edge, i.e. no local peak),
-    and its height relative to the median on the stretching side (z > z* + half) and on the
-    bending side just below (z* - 3 half < z < z* - half)."""
+def near_peak(curves, loc, key, half=0.1, margin=0.05, z_star="z_star_drop"):
+    """A peak of ``key`` at the transition?  Returns (z of the maximum within
+    ``|z - z*| <= half``, NaN when that maximum is at the window's edge, i.e. no local peak;
+    the largest value within ``margin`` of z* over the median on the stretching side
+    (z > z* + margin, up to z0) and over the median on the bending side
+    (z* - 0.3 < z < z* - margin)).  z0 = 3.6 lies only 0.1-0.15 above z*, so the stretching
+    side is short."""
     z = np.asarray(curves["z"])
     y = np.asarray(curves[key], float)
     zs = loc[z_star]
@@ -156,9 +158,10 @@ def near_peak(curves, loc, key, half=0.15, z_star="z_star_drop"):
         return math.nan, math.nan, math.nan
     w = np.abs(z - zs) <= half
     zp = peak_location(z[w], y[w])
-    top = float(np.nanmax(y[w])) if w.any() else math.nan
-    above = y[z > zs + half]
-    below = y[(z < zs - half) & (z > zs - 3 * half)]
+    c = np.abs(z - zs) <= margin
+    top = float(np.nanmax(y[c])) if c.any() else math.nan
+    above = y[z > zs + margin]
+    below = y[(z < zs - margin) & (z > zs - 0.3)]
     r_above = top / float(np.nanmedian(above)) if len(above) else math.nan
     r_below = top / float(np.nanmedian(below)) if len(below) else math.nan
     return zp, r_above, r_below
@@ -166,7 +169,8 @@ def near_peak(curves, loc, key, half=0.15, z_star="z_star_drop"):
 
 def summarize(runs) -> list[dict]:
     """Per definition: mean +- s.e. over runs of the global maximum (z > final collapse),
-    the fraction of runs with a local peak within 0.15 of z*, and the peak's prominence."""
+    the number of runs with a local peak within 0.1 of z*, and (medians over runs) the
+    peak's height over the levels on either side (:func:`near_peak`)."""
     from quasistatic.transition import mean_sem
 
     out = []
@@ -244,8 +248,9 @@ def plot(runs, path):
         ax.set_xlabel("z (pruned network)")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"c = 0 severing, W = {runs[0]['W']}, gamma = {runs[0]['gamma']}, "
-                 f"kappa = {runs[0]['kappa']:g}: dotted = stress drop z*, triangles = maximum over the run "
-                 f"(before the final collapse), circles = local maximum within 0.15 of z*")
+                 f"kappa = {runs[0]['kappa']:g}, z_convention {runs[0].get('z_convention', 'pruned')}\n"
+                 f"dotted: stress drop z*; triangles: maximum over the run (before the final "
+                 f"collapse); circles: local maximum within 0.1 of z*", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
