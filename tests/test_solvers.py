@@ -475,13 +475,13 @@ def test_demo_cold_start_reaches_a_minimum():
 
 
 def test_steihaug_unbounded_negative_curvature_step_is_finite_and_descending():
-    # delta = inf and a direction of negative curvature: the step along it has Euclidean
-    # length max(1, |p|) however the preconditioner scales the soft modes (a unit M-norm
-    # step overflowed at W = 128)
+    # delta = inf and a direction of negative curvature: a unit step in the preconditioner's
+    # norm, but bounded in every component however the preconditioner scales the soft
+    # modes (unbounded, it grows like sqrt of that scale and overflowed at W = 128)
     import scipy.sparse as sp
     import warnings
 
-    from quasistatic.solvers.newton import steihaug
+    from quasistatic.solvers.newton import S_NEGCURV_MAX, steihaug
 
     A = sp.diags([1.0, -1e-3, 2.0]).tocsr()
     g = np.array([1.0, 1e-6, -0.5])
@@ -490,6 +490,8 @@ def test_steihaug_unbounded_negative_curvature_step_is_finite_and_descending():
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             p, info = steihaug(A, g, lambda r: minv * r, np.inf, 1e-12, 10)
-        assert np.all(np.isfinite(p)) and info["exit"] == "negcurv"
-        assert g @ p < 0
-        assert np.linalg.norm(p) < 10.0
+        assert np.all(np.isfinite(p)) and np.isfinite(info["pMp"])
+        assert info["exit"] == "negcurv" and g @ p < 0
+        assert np.max(np.abs(p)) <= 2 * S_NEGCURV_MAX
+        if soft == 1.0:  # well scaled: the unit M-norm step, untouched by the bound
+            assert info["pMp"] == pytest.approx(1.0, rel=1e-12) or info["pMp"] > 1.0

@@ -42,6 +42,10 @@ from .result import MESSAGES, RelaxResult, SolverState, Status
 SETUP_COST_IN_CG_ITERS = 15.0
 
 
+#: bound on an unbounded negative-curvature step in units of max(1, |p|_inf), see steihaug
+S_NEGCURV_MAX = 1e8
+
+
 def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
     """Steihaug-Toint truncated PCG for ``min g.p + p.A p / 2`` s.t. ``||p||_M <= delta``.
 
@@ -71,13 +75,18 @@ def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
         kappa = float(d @ Ad)
         if kappa <= 0.0:
             if not np.isfinite(delta):
-                # unbounded along negative curvature: a step of Euclidean length
-                # max(1, |p|), capped per node by the caller.  (A unit step in the M-norm
-                # overflowed at W = 128, where M's softest modes make |d|_2 / |d|_M huge.)
-                dn = float(np.linalg.norm(d))
-                if not (dn > 0.0 and np.isfinite(dn)):
+                # unbounded along negative curvature: a unit M-step, capped per node by the
+                # caller; but at most S_NEGCURV_MAX * max(1, |p|_inf) in any component
+                # (M's softest modes can make |d|_inf / |d|_M overflow: W = 128, session 3),
+                # which leaves every step that did not overflow as it was
+                dinf = float(np.max(np.abs(d)))
+                if not (dinf > 0.0 and np.isfinite(dinf)):
                     return p, dict(iters=j, exit="breakdown", pMp=pMp)
-                s = max(1.0, float(np.linalg.norm(p))) / dn
+                lim = S_NEGCURV_MAX * max(1.0, float(np.max(np.abs(p))))
+                with np.errstate(divide="ignore", over="ignore"):
+                    s = 1.0 / np.sqrt(dMd) * max(1.0, np.sqrt(pMp))
+                if not (np.isfinite(s) and s * dinf <= lim):
+                    s = lim / dinf
             else:
                 s = to_boundary(pMp, pMd, dMd)
             p += s * d
