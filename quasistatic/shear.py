@@ -134,6 +134,41 @@ class ShearResult:
                 f"network={self.network!r})")
 
 
+def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, refine_factor,
+                  max_refine, callback):
+    """Step along ``points`` (strains, increasing); where the modulus ``row[key]`` changes by
+    more than ``refine_factor`` (or changes sign) between accepted steps, redo the step in two
+    halves (``midpoint(lo, hi)``, then ``hi``) from the previous accepted state, up to
+    ``max_refine`` halvings per step.  ``step(p) -> row`` (``row[at]`` is its strain),
+    ``save(row) -> state`` after a step is accepted, ``restore(prev_row, state)``.
+    Shared by :func:`shear` and :func:`deform`.  Returns ``(rows, n_refined)``."""
+    def changed_fast(a, b):
+        Ka, Kb = a[key], b[key]
+        if Ka <= 0 or Kb <= 0:
+            return (Ka > 0) != (Kb > 0)
+        return max(Ka / Kb, Kb / Ka) > refine_factor
+
+    rows, n_refined = [], 0
+    queue = [(p, 0) for p in points]
+    prev = prev_state = None
+    while queue:
+        p, depth = queue.pop(0)
+        row = step(p)
+        if refine and prev is not None and depth < max_refine and changed_fast(prev, row):
+            restore(prev, prev_state)
+            queue[:0] = [(midpoint(prev[at], p), depth + 1), (p, depth + 1)]
+            n_refined += 1
+            continue
+        rows.append(row)
+        prev, prev_state = row, save(row)
+        if callback is not None:
+            try:
+                callback(dict(row))
+            except StopIteration:
+                break
+    return rows, n_refined
+
+
 def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10,
           refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10, method="newton",
           preconditioner="auto", on_fail="raise", callback=None, progress=None,
@@ -171,9 +206,7 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     net = net.copy()
     X = net.lattice.X
     state = None
-    rows = []
     timings = dict(relax=0.0, linear_response=0.0)
-    n_refined = 0
 
     def step(g):
         nonlocal state
@@ -200,30 +233,13 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
                    lr_cg_iters=int(info["cg_iters"]), relax_time=dt)
         return row
 
-    def changed_fast(a, b):
-        Ka, Kb = a["K"], b["K"]
-        if Ka <= 0 or Kb <= 0:
-            return (Ka > 0) != (Kb > 0)
-        return max(Ka / Kb, Kb / Ka) > refine_factor
+    def restore(prev, prev_x):
+        net.x, net.gamma = prev_x.copy(), prev["gamma"]
 
-    queue = [(g, 0) for g in gammas]
-    prev = prev_x = None
-    while queue:
-        g, depth = queue.pop(0)
-        row = step(g)
-        if refine and prev is not None and depth < max_refine and changed_fast(prev, row):
-            # redo this step in two halves, from the previous minimum
-            net.x, net.gamma = prev_x.copy(), prev["gamma"]
-            queue[:0] = [(math.sqrt(prev["gamma"] * g), depth + 1), (g, depth + 1)]
-            n_refined += 1
-            continue
-        rows.append(row)
-        prev, prev_x = row, net.x.copy()
-        if callback is not None:
-            try:
-                callback(dict(row))
-            except StopIteration:
-                break
+    rows, n_refined = _refined_path(
+        gammas, step, key="K", at="gamma", save=lambda row: net.x.copy(), restore=restore,
+        midpoint=lambda lo, hi: math.sqrt(lo * hi), refine=refine, refine_factor=refine_factor,
+        max_refine=max_refine, callback=callback)
     rec = np.zeros(len(rows), dtype=SHEAR_DTYPE)
     for k in SHEAR_DTYPE.names:
         rec[k] = [r.get(k, np.nan) for r in rows]
@@ -309,9 +325,7 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
         net.set_deformation(net.F_matrix, affine=False)  # the same box, as a general one
     X = net.lattice.X
     state = None
-    rows = []
     timings = dict(relax=0.0, linear_response=0.0)
-    n_refined = 0
     trend = dict(eps=None, lam=1.0, dlam=math.nan)
 
     def relax_fn(m, x0):
@@ -366,34 +380,26 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
                    cpu_time=time.process_time() - c0)
         return row, lr
 
-    def changed_fast(a, b):
-        Ka, Kb = a["modulus"], b["modulus"]
-        if Ka <= 0 or Kb <= 0:
-            return (Ka > 0) != (Kb > 0)
-        return max(Ka / Kb, Kb / Ka) > refine_factor
+    last_lr = {}
 
-    queue = [(e, 0) for e in strains]
-    prev = prev_state = None
-    while queue:
-        e, depth = queue.pop(0)
+    def step_row(e):
         row, lr = step(e)
-        if refine and prev is not None and depth < max_refine and changed_fast(prev, row):
-            net.x, net.F = prev_state[0].copy(), prev_state[1].copy()
-            net.gamma = float(net.F[0, 1])
-            trend.update(prev_state[2])
-            lo = prev["strain"]
-            mid = math.sqrt(lo * e) if lo > 0 and e > 0 else 0.5 * (lo + e)
-            queue[:0] = [(mid, depth + 1), (e, depth + 1)]
-            n_refined += 1
-            continue
-        rows.append(row)
-        trend.update(eps=e, lam=row["F_yy"], dlam=lr["dlam"])
-        prev, prev_state = row, (net.x.copy(), net.F.copy(), dict(trend))
-        if callback is not None:
-            try:
-                callback(dict(row))
-            except StopIteration:
-                break
+        last_lr.update(lr)
+        return row
+
+    def save(row):
+        trend.update(eps=row["strain"], lam=row["F_yy"], dlam=last_lr["dlam"])
+        return net.x.copy(), net.F.copy(), dict(trend)
+
+    def restore(prev, state):
+        net.x, net.F = state[0].copy(), state[1].copy()
+        net.gamma = float(net.F[0, 1])
+        trend.update(state[2])
+
+    rows, n_refined = _refined_path(
+        strains, step_row, key="modulus", at="strain", save=save, restore=restore,
+        midpoint=lambda lo, hi: math.sqrt(lo * hi) if lo > 0 and hi > 0 else 0.5 * (lo + hi),
+        refine=refine, refine_factor=refine_factor, max_refine=max_refine, callback=callback)
     rec = np.zeros(len(rows), dtype=MODE_DTYPE)
     for k in MODE_DTYPE.names:
         rec[k] = [r.get(k, np.nan) for r in rows]
