@@ -1,8 +1,8 @@
 #!/bin/sh
 # the literature-convention phase-boundary study of issue 11, one process at a time, in the
 # order of importance (the headline z = 3.3 first, the costly near-isostatic z = 3.8 last)
-cd /work/wt11
-PY=/work/venv11/bin/python
+cd "$(dirname "$0")/../.."  # the repository root; PYTHON: the interpreter with quasistatic installed
+PY=${PYTHON:-python}
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 O=validation/out_lit
 run() { $PY validation/phase_boundary.py --z-convention diluted --kappa 0 --gamma-max 1.0 \
