@@ -134,6 +134,23 @@ class ShearResult:
                 f"network={self.network!r})")
 
 
+def _checked_path(points, pmin, pmax, steps_per_decade, check, name, on_fail, refine_factor):
+    """The strains of an incremental protocol (``points``, or the log schedule), validated
+    with ``check`` each and strictly increasing, and the protocol's options; before any work."""
+    if points is None:
+        points = strain_schedule(pmin, pmax, steps_per_decade)
+    points = np.asarray(points, dtype=float)
+    for v in points:
+        check(v)
+    if np.any(np.diff(points) <= 0):
+        raise ValueError(f"{name} must be strictly increasing")
+    if on_fail not in ("raise", "flag"):
+        raise ValueError(f"on_fail must be 'raise' or 'flag', got {on_fail!r}")
+    if refine_factor <= 1:
+        raise ValueError(f"refine_factor must be > 1, got {refine_factor}")
+    return points
+
+
 def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, refine_factor,
                   max_refine, callback):
     """Step along ``points`` (strains, increasing); where the modulus ``row[key]`` changes by
@@ -192,17 +209,8 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     """
     from .solvers import relax
 
-    if gammas is None:
-        gammas = strain_schedule(gamma_min, gamma_max, steps_per_decade)
-    gammas = np.asarray(gammas, dtype=float)
-    for g in gammas:
-        check_params(gamma=g)
-    if np.any(np.diff(gammas) <= 0):
-        raise ValueError("gammas must be strictly increasing")
-    if on_fail not in ("raise", "flag"):
-        raise ValueError(f"on_fail must be 'raise' or 'flag', got {on_fail!r}")
-    if refine_factor <= 1:
-        raise ValueError(f"refine_factor must be > 1, got {refine_factor}")
+    gammas = _checked_path(gammas, gamma_min, gamma_max, steps_per_decade,
+                           lambda g: check_params(gamma=g), "gammas", on_fail, refine_factor)
     net = net.copy()
     X = net.lattice.X
     state = None
@@ -309,17 +317,8 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
     from .solvers import relax
 
     check_mode(mode)
-    if strains is None:
-        strains = strain_schedule(strain_min, strain_max, steps_per_decade)
-    strains = np.asarray(strains, dtype=float)
-    for e in strains:
-        check_strain(mode, e)
-    if np.any(np.diff(strains) <= 0):
-        raise ValueError("strains must be strictly increasing")
-    if on_fail not in ("raise", "flag"):
-        raise ValueError(f"on_fail must be 'raise' or 'flag', got {on_fail!r}")
-    if refine_factor <= 1:
-        raise ValueError(f"refine_factor must be > 1, got {refine_factor}")
+    strains = _checked_path(strains, strain_min, strain_max, steps_per_decade,
+                            lambda e: check_strain(mode, e), "strains", on_fail, refine_factor)
     net = net.copy()
     if net.F is None:
         net.set_deformation(net.F_matrix, affine=False)  # the same box, as a general one
