@@ -290,6 +290,19 @@ def analyse(rows, n_boot=200, seed=0):
     return res
 
 
+def _collapse_panel(a, ens, kappas, f, phi):
+    """K/|dgamma|^f against kappa/|dgamma|^phi per kappa on axes ``a`` (filled: above
+    gamma_c, open: below); ``ens[kappa] = (dgamma, K)``."""
+    for i, k in enumerate(kappas):
+        dg, K = ens[k]
+        for sign, mk in ((+1, "o"), (-1, "s")):
+            sel = (np.sign(dg) == sign) & (K > 0)
+            ad = np.abs(dg[sel])
+            a.loglog(k / ad ** phi, K[sel] / ad ** f, mk, color=f"C{i}", ms=4,
+                     mfc=f"C{i}" if sign > 0 else "none",
+                     label=f"kappa = {k:g}" if sign > 0 else None)
+
+
 def plot(rows, res, path):
     import matplotlib
     matplotlib.use("Agg")
@@ -350,14 +363,7 @@ def plot(rows, res, path):
     for a, (f, phi, title) in zip(ax[1, :2], [
             (res["f"][0], res["phi_collapse"], "(d) collapse, this work: f = {:.2f}, phi = {:.2f}"),
             (PUBLISHED["f"], PUBLISHED["phi"], "(e) collapse, published: f = {:.2f}, phi = {:.2f}")]):
-        for i, k in enumerate(kappas):
-            dg, K = ens[k]
-            for sign, mk in ((+1, "o"), (-1, "s")):
-                s = (np.sign(dg) == sign) & (K > 0)
-                ad = np.abs(dg[s])
-                a.loglog(k / ad ** phi, K[s] / ad ** f, mk, color=f"C{i}", ms=4,
-                         mfc=f"C{i}" if sign > 0 else "none",
-                         label=f"kappa = {k:g}" if sign > 0 else None)
+        _collapse_panel(a, ens, kappas, f, phi)
         a.set_xlabel(r"$\kappa/|\Delta\gamma|^\phi$")
         a.set_ylabel(r"$K/|\Delta\gamma|^f$")
         a.set_title(title.format(f, phi) + "\nfilled: above gamma_c, open: below", fontsize=9)
@@ -409,14 +415,7 @@ def plot_mean_gc(res, path):
     for a, (f, phi, t) in zip(ax[1:], [
             (res["f_mean_gc"], res["phi_collapse_mean_gc"], "(b) best collapse: f = {:.2f}, phi = {:.2f}"),
             (PUBLISHED["f"], PUBLISHED["phi"], "(c) published: f = {:.2f}, phi = {:.2f}")]):
-        for i, k in enumerate(kappas):
-            d, Kk = em[k]
-            for sign, mk in ((+1, "o"), (-1, "s")):
-                sel = (np.sign(d) == sign) & (Kk > 0)
-                ad = np.abs(d[sel])
-                a.loglog(k / ad ** phi, Kk[sel] / ad ** f, mk, color=f"C{i}", ms=4,
-                         mfc=f"C{i}" if sign > 0 else "none",
-                         label=f"kappa = {k:g}" if sign > 0 else None)
+        _collapse_panel(a, em, kappas, f, phi)
         a.set_xlabel(r"$\kappa/|\gamma - \langle\gamma_c\rangle|^\phi$")
         a.set_ylabel(r"$\langle K\rangle/|\gamma - \langle\gamma_c\rangle|^f$")
         a.set_title(t.format(f, phi) + "; filled above, open below", fontsize=9)
