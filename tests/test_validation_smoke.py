@@ -130,6 +130,32 @@ def test_feedback_shift_smoke(tmp_path):
     assert feedback_shift.main(["--plot-csv", str(tmp_path / "feedback_shift_summary.csv"),
                                 "--out", str(fig)]) == 0
     assert (fig / "feedback_shift_stress_drop.png").stat().st_size > 5000
+    # runs reduced once need not stay on disk: the realizations table alone (--prior), with
+    # no runs, gives the same summary; a run on disk wins over its prior row
+    prior = tmp_path / "prior.csv"
+    prior.write_text((tmp_path / "feedback_shift_realizations.csv").read_text())
+    alone = tmp_path / "alone"
+    assert feedback_shift.main(["--reduce-only", "--runs", str(tmp_path / "none"),
+                                "--out", str(alone), "--prior", str(prior)]) == 0
+    assert list(csv.DictReader(open(alone / "feedback_shift_summary.csv"))) == summ
+    rows = feedback_shift.read_realizations_csv(str(prior))
+    fake = [dict(r, crossover=r["crossover"] + 1.0) for r in rows]
+    assert feedback_shift.merge_rows(rows, fake) == rows
+    assert len(feedback_shift.merge_rows(rows[:1], fake)) == len(rows)
+    with pytest.raises(SystemExit):
+        feedback_shift.main(["--reduce-only", "--out", str(alone), "--prior",
+                             str(tmp_path / "missing.csv")])
+    # the paper's figures from the study's own runs (no new runs)
+    import paper_figures
+
+    pf = tmp_path / "paper"
+    assert paper_figures.main(["--study", str(tmp_path / "feedback_runs"), "--W", "8",
+                               "--out", str(pf)]) == 0
+    for f in ("fig3.png", "fig4.png", "fig5.png"):
+        assert (pf / f).stat().st_size > 5000
+    with pytest.raises(SystemExit):
+        paper_figures.main(["--study", str(tmp_path / "feedback_runs"), "--W", "16",
+                            "--out", str(pf)])
 
 
 def test_feedback_shift_pairing_removes_the_shared_scatter():

@@ -201,6 +201,44 @@ def collect(runs) -> list[dict]:
     return rows
 
 
+#: integer and text columns of a realizations table; every other column is a float
+_INT_COLS = ("W", "realization", "seed", "n_events", "n_relaxed", "unconverged")
+_STR_COLS = ("stop_reason", "file")
+
+
+def read_realizations_csv(path) -> list[dict]:
+    """Rows of an earlier ``feedback_shift_realizations.csv`` (the same dicts as
+    :func:`collect` returns), so that runs reduced once need not be kept on disk."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    need = {"W", "gamma", "kappa", "c", "z0", "seed", *ESTIMATORS}
+    if rows and not need <= set(rows[0]):
+        raise ValueError(f"--prior {path}: not a realizations table (missing columns "
+                         f"{sorted(need - set(rows[0]))})")
+    out = []
+    for r in rows:
+        d = {}
+        for k, v in r.items():
+            if k in _STR_COLS:
+                d[k] = v
+            elif k in _INT_COLS:
+                d[k] = int(v)
+            else:
+                d[k] = float(v) if v not in ("", "nan") else math.nan
+        out.append(d)
+    return out
+
+
+def merge_rows(rows, prior) -> list[dict]:
+    """``rows`` (runs on disk) plus the ``prior`` rows of points/seeds not among them; a run
+    on disk wins over its earlier reduction (same (W, z0, gamma, kappa, c, seed))."""
+    key = lambda r: (r["W"], r["z0"], r["gamma"], r["kappa"], r["c"], r["seed"])  # noqa: E731
+    have = {key(r) for r in rows}
+    out = list(rows) + [r for r in prior if key(r) not in have]
+    out.sort(key=lambda r: (r["W"], r["kappa"], r["gamma"], r["c"], r["realization"]))
+    return out
+
+
 def summarize(rows) -> list[dict]:
     """z* per (W, gamma, kappa, c) and the shift against c = 0 of the same block: paired
     (mean and s.e. of z*_r(c) - z*_r(0) over the realizations r with both) and unpaired."""
@@ -272,10 +310,15 @@ def read_summary_csv(path) -> list[dict]:
 # ---------------------------------------------------------------------------------------
 # figures
 # ---------------------------------------------------------------------------------------
+def _w_style(W, W0):
+    """(line style, marker face) of size W in the figures: the reference size solid."""
+    return ("-", None) if W == W0 else ("--", "white")
+
+
 def plot(summary, out, est="crossover") -> list[str]:
-    """Four panels for one estimator: Delta z* against gamma per c (W = 32 or the smallest
-    W, kappa = 1e-5), Delta z* against c at gamma = 0.2 and 0.3, the kappa dependence, and
-    Delta z* against W.  Error bars: +- 1 standard error of the paired differences."""
+    """Four panels for one estimator: Delta z* against gamma per c and W (kappa = 1e-5),
+    Delta z* against c at each strain with more than one c, the kappa dependence (W = 32
+    or the smallest W), and Delta z* against W.  Error bars: +- 1 standard error of the paired differences."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -298,29 +341,33 @@ def plot(summary, out, est="crossover") -> list[str]:
         e = np.nan_to_num(np.array([s[f"{est}_shift_sem"] for s in sel]))
         a.errorbar(x, y, yerr=e, capsize=3, marker="o", **kw)
 
-    # (a) Delta z* against gamma, one curve per c
+    # (a) Delta z* against gamma, one curve per (c, W); the larger sizes dashed, open marks
     a = ax[0, 0]
-    for c in sorted({s["c"] for s in S}):
-        sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k0, c)),
-                     key=lambda s: s["gamma"])
-        if sel:
-            n = "/".join(str(s[f"{est}_shift_n"]) for s in sel)
-            # a small offset per c so that the error bars do not hide each other
-            eb(a, [s["gamma"] + 0.003 * c / 50 for s in sel], sel, color=col.get(c, "k"),
-               label=f"$c = {c:g}$ (pairs: {n})")
+    for W in Ws:
+        for c in sorted({s["c"] for s in S}):
+            sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W, k0, c)),
+                         key=lambda s: s["gamma"])
+            if sel:
+                n = "/".join(str(s[f"{est}_shift_n"]) for s in sel)
+                # a small offset per c and W so that the error bars do not hide each other
+                eb(a, [s["gamma"] + 0.003 * c / 50 + 0.004 * (W != W0) for s in sel], sel,
+                   color=col.get(c, "k"), ls=_w_style(W, W0)[0], mfc=_w_style(W, W0)[1],
+                   label=f"$W = {W}$, $c = {c:g}$ (pairs: {n})")
     a.set_xlabel(LABELS["gamma"])
-    a.set_title(rf"(a) $W = {W0}$, $\kappa = {tex_number(k0)}$", fontsize="medium")
+    a.set_title(rf"(a) $\kappa = {tex_number(k0)}$", fontsize="medium")
     # (b) Delta z* against c at fixed gamma
     a = ax[0, 1]
-    for g, mk in ((0.2, "o"), (0.3, "s"), (0.1, "^"), (0.05, "v")):
-        for k, ls in ((k0, "-"), (1e-4, ":")):
-            sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W0, k, g)),
-                         key=lambda s: s["c"])
-            if g in (0.2, 0.3) and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
-                eb(a, [s["c"] for s in sel], sel, ls=ls,
-                   label=rf"$\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
+    for W in Ws:
+        for g, mk in ((0.2, "o"), (0.3, "s"), (0.1, "^"), (0.05, "v")):
+            for k, ls in ((k0, "-"), (1e-4, ":")):
+                sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W, k, g)),
+                             key=lambda s: s["c"])
+                if len(sel) > 1 and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
+                    eb(a, [s["c"] for s in sel], sel,
+                       ls=ls if W == W0 else "--", mfc=_w_style(W, W0)[1],
+                       label=rf"$W = {W}$, $\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
     a.set_xlabel(r"$c$ [$1/\mu$]")
-    a.set_title(rf"(b) $W = {W0}$", fontsize="medium")
+    a.set_title("(b) against the feedback strength", fontsize="medium")
     # (c) kappa: Delta z* against gamma at both kappa for c = +-50
     a = ax[1, 0]
     for c in (-50.0, 50.0):
@@ -397,11 +444,17 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="validation/out", help="tables and figures")
     ap.add_argument("--runs", default=None, help="run directory (default OUT/feedback_runs)")
     ap.add_argument("--reduce-only", action="store_true", help="no runs: tables and figures")
+    ap.add_argument("--prior", metavar="CSV", nargs="+", default=[],
+                    help="earlier realizations tables to reduce with the runs (e.g. "
+                         "docs/figures/feedback_shift_realizations.csv); a run on disk wins")
     ap.add_argument("--plot-csv", metavar="CSV", help="only redraw the figures from a summary")
     ap.add_argument("--smoke", action="store_true", help="seconds (W = 8), for the tests")
     a = ap.parse_args(argv)
     if a.seeds is not None and a.seeds < 1:
         ap.error(f"--seeds must be >= 1, got {a.seeds}")
+    for p in a.prior:
+        if not os.path.isfile(p):
+            ap.error(f"--prior: no such file {p!r}")
     if not a.scale > 0:
         ap.error(f"--scale must be > 0, got {a.scale}")
     for g in a.gamma or []:
@@ -423,6 +476,8 @@ def main(argv=None) -> int:
         run_blocks(specs, runs, workers=a.workers, dask=a.dask, scheduler=a.scheduler,
                    out=a.out)
     rows = collect(runs)
+    for p in a.prior:
+        rows = merge_rows(rows, read_realizations_csv(p))
     if not rows:
         print("no finished run under", runs)
         return 1

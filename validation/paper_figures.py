@@ -13,6 +13,8 @@ The runs are shared with severing_vs_boundary.py (same directory, never repeated
                                                   # W = 32, 3 seeds per curve
     python validation/paper_figures.py --smoke    # seconds, for the tests
     python validation/paper_figures.py --scale 2  # 2x the seeds, W = 32 / 64
+    python validation/paper_figures.py --study validation/out/feedback_runs --W 64 \\
+        --out docs/figures/w64                    # from feedback_shift.py's runs, no new runs
 """
 from __future__ import annotations
 
@@ -86,6 +88,33 @@ def z_c_line(boundary, W, kappa, gamma, fallback):
     return (v, "incremental shear") if np.isfinite(v) else (fallback, "c = 0 severing")
 
 
+def study_tables(runs, W) -> dict:
+    """{(W, gamma, kappa, c): [events]} of the finished size-``W`` runs that
+    ``feedback_shift.py`` left under ``runs`` (its block directories; a run in two blocks
+    counted once).  These runs are windowed: each strain starts at its own z0 and stops
+    early after the stress drop (docs/validation.md section 3b)."""
+    import glob
+
+    from quasistatic.io import read_run
+    from quasistatic.sweep import load_sweep, run_status
+
+    res, seen = {}, set()
+    for d in sorted(glob.glob(os.path.join(runs, f"W={W}_*"))):
+        if not os.path.exists(os.path.join(d, "sweep.json")):
+            continue
+        with open(os.path.join(d, "sweep.json")) as f:
+            sw = load_sweep(json.load(f)["sweep"])
+        for run in sw.runs():
+            path = os.path.join(d, run.name)
+            p = run.params
+            key = (p["W"], p["gamma"], p["kappa"], p["c"])
+            if (key, run.seed) in seen or run_status(path) != "finished":
+                continue
+            seen.add((key, run.seed))
+            res.setdefault(key, []).append(read_run(path)["events"])
+    return res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--W", type=int, default=16, help="size of figs 3 and 5 (feedback runs)")
@@ -101,6 +130,9 @@ def main(argv=None):
     ap.add_argument("--out", default="validation/out")
     ap.add_argument("--runs", default=None)
     ap.add_argument("--smoke", action="store_true")
+    ap.add_argument("--study", metavar="RUNS",
+                    help="no new runs: draw the figures at size --W from the windowed runs "
+                         "of feedback_shift.py under RUNS (its --runs directory)")
     a = ap.parse_args(argv)
     W = a.W if a.scale < 2 else max(a.W, 32)
     W4 = a.W4 if a.scale < 2 else max(a.W4, 64)
@@ -112,19 +144,35 @@ def main(argv=None):
     runs = a.runs or os.path.join(a.out, "severing_runs")
     os.makedirs(a.out, exist_ok=True)
     t0 = time.perf_counter()
-    opts = dict(z0=a.z0, z_min=a.z_min, on_fail="flag", record_dz=0.01)
-    c0 = {}
-    for w in sorted({W, W4}):
-        c0.update(ensure(dict(W=w, gamma=gammas, kappa=kappas, c=[0.0]), seeds, opts, out=runs,
-                         workers=a.workers))
-    fb = ensure(dict(W=W, gamma=gammas, kappa=[fig3_kappa], c=[-50.0, 50.0]), seeds,
-                {k: v for k, v in opts.items() if k != "record_dz"}, out=runs, workers=a.workers)
-    allruns = {**c0, **fb}
+    if a.study:
+        if not os.path.isdir(a.study):
+            ap.error(f"--study: no such directory {a.study!r}")
+        W = W4 = a.W
+        allruns = study_tables(a.study, W)
+        if not allruns:
+            ap.error(f"--study: no finished W = {W} run under {a.study!r}")
+        gammas = sorted({k[1] for k in allruns if k[1] in gammas} or {k[1] for k in allruns})
+        kappas = sorted({k[2] for k in allruns})
+        fig3_kappa = min(kappas)
+        zs = np.concatenate([t["z"][t["z"] > 0] for v in allruns.values() for t in v])
+        a.z_min, a.z0 = float(np.floor(zs.min() * 20) / 20), float(np.ceil(zs.max() * 20) / 20)
+    else:
+        opts = dict(z0=a.z0, z_min=a.z_min, on_fail="flag", record_dz=0.01)
+        c0 = {}
+        for w in sorted({W, W4}):
+            c0.update(ensure(dict(W=w, gamma=gammas, kappa=kappas, c=[0.0]), seeds, opts,
+                             out=runs, workers=a.workers))
+        fb = ensure(dict(W=W, gamma=gammas, kappa=[fig3_kappa], c=[-50.0, 50.0]), seeds,
+                    {k: v for k, v in opts.items() if k != "record_dz"}, out=runs,
+                    workers=a.workers)
+        allruns = {**c0, **fb}
     boundary = {}
     if os.path.exists(a.boundary):
         with open(a.boundary) as f:
             boundary = json.load(f).get("z_c", {})
     zedges = np.linspace(a.z_min, a.z0, 40)
+    # the study's runs start at their strain's z0 and stop after the stress drop
+    tag = " (runs of the feedback-shift study: windowed per strain)" if a.study else ""
     plt = _plt()
     files = []
 
@@ -185,12 +233,18 @@ def main(argv=None):
                   label="end of a collapsed run (nothing spans the box)")
     band_legend(ax[1, 1])
     fig.suptitle("Fig. 3: " + param_title(dict(W=W, gamma=g3, kappa=fig3_kappa),
-                                          keys=("W", "gamma", "kappa")), fontsize="medium")
+                                          keys=("W", "gamma", "kappa")) + tag,
+                 fontsize="medium")
     _outside_legend(fig, ax, ncols=3)
     save(fig, "fig3.png")
 
     def vs_z(ax_col, key_of, second, title, log2=False):
         """One column: sigma (top) and ``second`` (bottom) against z for every gamma."""
+        if not any(allruns.get(key_of(g)) for g in gammas):
+            for a_ in ax_col:  # (a study without these runs)
+                a_.text(0.5, 0.5, "not run", ha="center", va="center", transform=a_.transAxes)
+            ax_col[0].set_title(title, fontsize="medium")
+            return
         top = _top([spanning(t)["sigma_xy"] for g in gammas for t in allruns.get(key_of(g), [])])
         for g in gammas:
             tabs = allruns.get(key_of(g), [])
@@ -231,7 +285,7 @@ def main(argv=None):
         vs_z(ax[:, j], lambda g: (W4, g, kappa, 0.0), "bend_fraction",
              param_title(dict(kappa=kappa), keys=("kappa",)))
     legend_extras(ax[1, 0])
-    fig.suptitle("Fig. 4: " + param_title(dict(W=W4, c=0.0), keys=("W", "c")),
+    fig.suptitle("Fig. 4: " + param_title(dict(W=W4, c=0.0), keys=("W", "c")) + tag,
                  fontsize="medium")
     _outside_legend(fig, ax, ncols=3 if len(kappas) > 1 else 1)  # narrow: one column
     save(fig, "fig4.png")
@@ -242,7 +296,7 @@ def main(argv=None):
         vs_z(ax[:, j], lambda g: (W, g, fig3_kappa, c), "nonaffinity",
              param_title(dict(c=c), keys=("c",)), log2=True)
     legend_extras(ax[1, 0])
-    fig.suptitle("Fig. 5: " + param_title(dict(W=W, kappa=fig3_kappa), keys=("W", "kappa")),
+    fig.suptitle("Fig. 5: " + param_title(dict(W=W, kappa=fig3_kappa), keys=("W", "kappa")) + tag,
                  fontsize="medium")
     _outside_legend(fig, ax, ncols=3)
     save(fig, "fig5.png")
