@@ -17,7 +17,7 @@ import pytest
 from quasistatic.io import read_run
 from quasistatic.severing import RECORD_DTYPE, sever
 from quasistatic.sweep import (Sweep, add_sweep_parser, bin_realizations, main, plot_summary,
-                               read_summary, reduce_sweep, run_seed, run_status, run_sweep)
+                               load_sweep, read_summary, reduce_sweep, run_seed, run_status, run_sweep)
 
 # 2 grid points x 2 seeds; c = -2 relaxes after every event, c = 0 at 100 records along z;
 # checkpoints every 5 events so that a killed run has something to resume from
@@ -175,6 +175,25 @@ def test_paired_realizations_share_their_seed_across_the_paired_keys():
         Sweep(grid=grid, paired="c")
     with pytest.raises(ValueError, match="duplicate"):
         Sweep(grid=grid, paired=["c", "c"])
+
+
+def test_paired_sweep_runs_whole_realizations_first(tmp_path):
+    # max_runs=4 of a paired 2 (c) x 3 (realizations) sweep: realizations 0 and 1 at both c,
+    # not three realizations of c = 0 and one of c = -2
+    spec = dict(seed=5, n_seeds=3, paired=["c"],
+                grid=dict(W=8, z0=4.0, gamma=0.2, kappa=1e-3, c=[0.0, -2.0]),
+                options=dict(z_min=3.0, max_events=2))
+    rep = run_sweep(spec, tmp_path / "p", workers=1, max_runs=4, verbose=False)
+    done = [r for r in load_sweep(spec).runs() if r.name in rep.executed]
+    assert sorted((r.realization, r.params["c"]) for r in done) == [
+        (0, -2.0), (0, 0.0), (1, -2.0), (1, 0.0)]
+    assert len(rep.pending) == 2
+    # unpaired sweeps keep the grid order
+    spec.pop("paired")
+    rep = run_sweep(spec, tmp_path / "u", workers=1, max_runs=4, verbose=False)
+    done = [r for r in load_sweep(spec).runs() if r.name in rep.executed]
+    assert sorted((r.realization, r.params["c"]) for r in done) == [
+        (0, -2.0), (0, 0.0), (1, 0.0), (2, 0.0)]
 
 
 def test_paired_runs_start_from_the_same_network(tmp_path):

@@ -257,6 +257,11 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
                 report.skipped.append(run.name)
             else:
                 todo.append((run, PROTOCOLS[sw.protocol], path))
+        if sw.paired:
+            # realization-major: a paired sweep stopped part-way (or limited by max_runs)
+            # leaves whole realizations -- every paired value of one network -- not one
+            # value of many (stable: the grid order within a realization stays)
+            todo.sort(key=lambda t: t[0].realization)
         if max_runs is not None:
             report.pending = [r.name for r, _, _ in todo[max_runs:]]
             todo = todo[:max_runs]
