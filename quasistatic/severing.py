@@ -429,13 +429,19 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     return wanted
 
 
+#: a second signal within this time [s] of the first is the same request delivered twice
+#: (a batch system signals every process of a job, and a sweep's parent forwards it too)
+SIGNAL_REPEAT_WINDOW = 1.0
+
+
 @contextmanager
 def _graceful_signals(enabled: bool):
     """While the run goes on, SIGINT and SIGTERM only set a flag (``box['signum']``); the
     driver finishes the current event, saves and raises :class:`RunInterrupted`.  A second
-    signal acts at once (KeyboardInterrupt, or the default SIGTERM action).  Only in the
-    main thread (Python delivers signals there); the old handlers are restored after."""
-    box = {"signum": None}
+    signal, at least :data:`SIGNAL_REPEAT_WINDOW` after the first, acts at once
+    (KeyboardInterrupt, or the default SIGTERM action).  Only in the main thread (Python
+    delivers signals there); the old handlers are restored after."""
+    box = {"signum": None, "t": 0.0}
     if not enabled or threading.current_thread() is not threading.main_thread():
         yield box
         return
@@ -444,13 +450,15 @@ def _graceful_signals(enabled: bool):
 
     def handler(signum, frame):
         if box["signum"] is not None:  # the second one: stop now
+            if time.monotonic() - box["t"] < SIGNAL_REPEAT_WINDOW:
+                return
             prev = old[signum]
             signal.signal(signum, prev if prev is not None else signal.SIG_DFL)
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt
             signal.raise_signal(signum)
             return
-        box["signum"] = signum
+        box["signum"], box["t"] = signum, time.monotonic()
         # os.write, not print: a handler may run in the middle of another write to stderr
         os.write(2, (f"\nquasistatic: {signal.Signals(signum).name} received: finishing "
                      f"the current event and saving (send it again to stop at once)\n"

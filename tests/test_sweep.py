@@ -250,6 +250,44 @@ def test_killed_sweep_restarts_only_missing_runs(reference, tmp_path):
     assert rep.executed == [] and sorted(rep.skipped) == names
 
 
+def test_sigterm_to_the_sweep_alone_stops_its_workers_too(tmp_path):
+    # `kill PID` of the sweep (its workers not signalled): no new run starts, the runs in
+    # progress save, the sweep exits 143 and leaves no worker behind (a worker still running
+    # would hold its run file's lock, and the second call below would fail on it)
+    spec = tmp_path / "sweep.toml"
+    spec.write_text("seed = 3\nn_seeds = 3\npaired = [\"c\"]\n[grid]\nW = 16\nz0 = 4.0\n"
+                    "gamma = 0.2\nkappa = 1e-4\nc = [-2.0, 2.0]\n[options]\nz_min = 2.9\n"
+                    "checkpoint_every = 5\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "quasistatic.sweep", str(spec), "--out",
+                             str(out), "--workers", "2", "--no-reduce"],
+                            start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            running = [n for n in os.listdir(out) if n.endswith(".h5")] if out.exists() else []
+            if len(running) >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the sweep ended before the signal"
+        proc.send_signal(signal.SIGTERM)  # the parent only
+        so, se = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 128 + signal.SIGTERM, (so, se)
+    assert "SIGTERM received: no new runs" in se and "continue with the same command" in se
+    names = [r.name for r in load_sweep(str(spec)).runs()]
+    status = {n: run_status(out / n) for n in names}
+    assert sum(s is None for s in status.values()) >= 2, status  # not started after it
+    assert sum(str(s).startswith("interrupted: SIGTERM") for s in status.values()) == 2, status
+    rep = run_sweep(str(spec), out, workers=2, verbose=False)
+    assert rep.ok and sorted(rep.executed + rep.skipped) == sorted(names)
+    assert rep.resumed
+
+
 class _Killed(Exception):
     pass
 

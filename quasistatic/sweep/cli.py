@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from .execute import run_sweep
+from .execute import SweepInterrupted, run_sweep
 from .figures import plot_summary
 from .reduce import reduce_sweep
 
@@ -42,8 +42,18 @@ def cmd_sweep(args) -> int:
     (the others are finished), 4 when runs are left pending (``--max-runs``)."""
     if args.scheduler is not None and args.dask:
         raise ValueError("scheduler: give either --dask or --scheduler, not both")
-    rep = run_sweep(args.spec, args.out, workers=args.workers, dask=args.dask,
-                    scheduler=args.scheduler, max_runs=args.max_runs, verbose=not args.quiet)
+    try:
+        rep = run_sweep(args.spec, args.out, workers=args.workers, dask=args.dask,
+                        scheduler=args.scheduler, max_runs=args.max_runs,
+                        verbose=not args.quiet)
+    except SweepInterrupted as exc:
+        if args.quiet:
+            print(exc.report.summary())
+        print(f"quasistatic sweep: stopped by {exc.signal}; the runs in progress saved at "
+              f"their last event, {len(exc.report.pending)} runs left.\ncontinue with the "
+              f"same command (finished runs are not repeated, stopped ones resume)",
+              file=sys.stderr)
+        return 128 + exc.signum
     if args.quiet:
         print(rep.summary())
     if not args.no_reduce and (rep.executed or rep.skipped):

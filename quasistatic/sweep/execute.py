@@ -7,8 +7,11 @@ import json
 import math
 import os
 import re
+import signal
+import threading
 import time
 import traceback
+from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable
@@ -70,11 +73,35 @@ def _mismatch(path, params: dict) -> str | None:
     return None
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """:func:`run_sweep` stopped by SIGINT/SIGTERM: the runs in progress finished their
+    current event and saved, none was started after the signal.  ``signum``, ``signal``
+    (name) and ``report`` (the :class:`SweepReport`; the stopped and the unstarted runs are
+    in ``report.pending``).  Calling :func:`run_sweep` again continues."""
+
+    def __init__(self, signum, report):
+        self.signum = int(signum)
+        self.signal = signal.Signals(signum).name
+        self.report = report
+        left = f"{len(report.pending)} runs" if report is not None else "runs"
+        super().__init__(f"sweep stopped by {self.signal}: {left} left for a later call "
+                         f"(the runs in progress saved)")
+
+
+#: set in a worker process once a run there was interrupted: it starts no other run (the
+#: pool may already have handed it the next one)
+_STOP = False
+
+
 def _execute(fn: Callable, params: dict, path: str) -> dict:
     """Run one realization in a worker; never raises (a failure is returned, so one bad
-    grid point cannot take down the pool)."""
+    grid point cannot take down the pool), except KeyboardInterrupt (the run was stopped
+    by a signal after saving; the worker then starts no further run)."""
+    global _STOP
     from ..io import WriterLock
 
+    if _STOP:
+        return dict(outcome="cancelled")
     t0 = time.perf_counter()
     lock = None
     try:
@@ -89,7 +116,11 @@ def _execute(fn: Callable, params: dict, path: str) -> dict:
                                  f"another sweep: use another output directory")
         if status == "finished":
             return dict(outcome="skipped")
-        info = fn(params, path) or {}
+        try:
+            info = fn(params, path) or {}
+        except KeyboardInterrupt:
+            _STOP = True
+            raise
         if run_status(path) != "finished":
             raise RuntimeError(f"protocol returned but {path} is not marked finished")
         return dict(outcome="finished", info=info, wall=time.perf_counter() - t0)
@@ -142,17 +173,81 @@ def _iter_local(tasks, workers):
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
         futs = {ex.submit(_execute, fn, run.params, path): run for run, fn, path in tasks}
-        try:
-            for fut in as_completed(futs):
-                try:
-                    res = fut.result()
-                except Exception as exc:  # noqa: BLE001  the worker process itself died
-                    res = dict(outcome="failed", error=f"{type(exc).__name__}: {exc}",
-                               traceback=traceback.format_exc())
-                yield futs[fut], res
-        except BaseException:
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
+        with _stop_on_signals(ex, futs) as stop:
+            try:
+                for fut in as_completed(futs):
+                    try:
+                        res = fut.result()
+                    except CancelledError:
+                        res = dict(outcome="cancelled")
+                    except KeyboardInterrupt as exc:
+                        if stop["signum"] is None:  # not our signal: stop everything
+                            raise
+                        res = dict(outcome="interrupted", error=str(exc))
+                    except Exception as exc:  # noqa: BLE001  the worker process itself died
+                        res = dict(outcome="failed", error=f"{type(exc).__name__}: {exc}",
+                                   traceback=traceback.format_exc())
+                    yield futs[fut], res
+            except BaseException:
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+        if stop["signum"] is not None:
+            raise SweepInterrupted(stop["signum"], None)
+
+
+@contextmanager
+def _stop_on_signals(ex, futs):
+    """In the main thread, while a local pool runs: the first SIGINT/SIGTERM cancels the
+    runs not started and is passed on to the workers, whose runs then finish their event
+    and save (a run's own handler, :func:`quasistatic.severing._graceful_signals`, takes a
+    repeat within a second for the same signal); the sweep ends when they have.  A second
+    signal stops at once.  Without this a SIGTERM to the parent alone would kill it and
+    leave its workers running."""
+    box = {"signum": None, "t": 0.0}
+    if threading.current_thread() is not threading.main_thread():
+        yield box
+        return
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.getsignal(s) for s in sigs}
+
+    def workers():
+        return [p.pid for p in list((getattr(ex, "_processes", None) or {}).values())]
+
+    def handler(signum, frame):
+        if box["signum"] is not None:
+            if time.monotonic() - box["t"] < 1.0:
+                return  # the same request twice (signalled to the process group too)
+            for s in sigs:
+                signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
+            for pid in workers():
+                _kill(pid, signum)
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.raise_signal(signum)
+            return
+        box["signum"], box["t"] = signum, time.monotonic()
+        os.write(2, (f"\nquasistatic sweep: {signal.Signals(signum).name} received: no new "
+                     f"runs; the runs in progress finish their event and save (send it again "
+                     f"to stop at once)\n").encode())
+        for f in futs:
+            f.cancel()  # only those not started
+        for pid in workers():
+            _kill(pid, signum)
+
+    for s in sigs:
+        signal.signal(s, handler)
+    try:
+        yield box
+    finally:
+        for s in sigs:
+            signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
+
+
+def _kill(pid, signum):
+    try:
+        os.kill(pid, signum)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def _iter_dask(tasks, client):
@@ -223,7 +318,10 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
     verbose : print one line per run and the summary.
 
     Returns a :class:`SweepReport`.  A run that fails is reported, not raised; bad input
-    raises ValueError before any run starts.
+    raises ValueError before any run starts.  On local processes SIGINT/SIGTERM start no
+    new run, let the runs in progress finish their event and save, and raise
+    :class:`SweepInterrupted` (its ``report`` lists them as pending); a second signal
+    stops at once.
     """
     sw = load_sweep(spec)
     n_exec = sum(x is not None and x is not False for x in (scheduler, client)) + bool(dask)
@@ -269,6 +367,7 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
             print(f"sweep: {len(runs)} runs, {len(report.skipped)} already finished, "
                   f"{len(todo)} to do", flush=True)
         failures = []
+        interrupted = None
         if todo:
             if dask or scheduler is not None or client is not None:
                 ctx = _dask_client(dask, scheduler, workers, client)
@@ -276,31 +375,44 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
                 ctx = None
             with (ctx if ctx is not None else _nullcontext()) as cl:
                 it = _iter_dask(todo, cl) if cl is not None else _iter_local(todo, workers)
-                for k, (run, res) in enumerate(it, 1):
-                    if res["outcome"] == "finished":
-                        report.executed.append(run.name)
-                        if res.get("info", {}).get("resumed"):
-                            report.resumed.append(run.name)
-                    elif res["outcome"] == "skipped":
-                        report.skipped.append(run.name)
-                    else:
-                        failures.append(dict(name=run.name, grid_index=run.grid_index,
-                                             realization=run.realization, seed=run.seed,
-                                             params=run.params, error=res["error"],
-                                             traceback=res["traceback"]))
-                        # written as they come: a sweep killed later still leaves the report
-                        _write_json(os.path.join(out, "failures.json"), failures)
-                    if verbose:
-                        tag = {"finished": "done", "skipped": "skip"}.get(res["outcome"], "FAILED")
-                        print(f"[{k}/{len(todo)}] {tag:6s} {run.name}"
-                              + (f"  ({res['wall']:.1f} s)" if "wall" in res else "")
-                              + (f"  {res['error']}" if tag == "FAILED" else ""), flush=True)
+                try:
+                    for k, (run, res) in enumerate(it, 1):
+                        _tally(report, failures, k, len(todo), run, res, out, verbose)
+                except SweepInterrupted as exc:
+                    interrupted = exc.signum
         report.failed = failures
         _write_json(os.path.join(out, "failures.json"), failures)
     report.wall_time = time.perf_counter() - t0
     if verbose:
         print(report.summary(), flush=True)
+    if interrupted is not None:
+        raise SweepInterrupted(interrupted, report)
     return report
+
+
+def _tally(report, failures, k, n, run, res, out, verbose):
+    """Book one run's result in the report (and ``failures.json``); one line if verbose."""
+    oc = res["outcome"]
+    if oc == "finished":
+        report.executed.append(run.name)
+        if res.get("info", {}).get("resumed"):
+            report.resumed.append(run.name)
+    elif oc == "skipped":
+        report.skipped.append(run.name)
+    elif oc in ("interrupted", "cancelled"):  # stopped by a signal, saved / never started
+        report.pending.append(run.name)
+    else:
+        failures.append(dict(name=run.name, grid_index=run.grid_index,
+                             realization=run.realization, seed=run.seed,
+                             params=run.params, error=res["error"],
+                             traceback=res["traceback"]))
+        # written as they come: a sweep killed later still leaves the report
+        _write_json(os.path.join(out, "failures.json"), failures)
+    if verbose and oc != "cancelled":
+        tag = {"finished": "done", "skipped": "skip", "interrupted": "saved"}.get(oc, "FAILED")
+        print(f"[{k}/{n}] {tag:6s} {run.name}"
+              + (f"  ({res['wall']:.1f} s)" if "wall" in res else "")
+              + (f"  {res['error']}" if tag in ("FAILED", "saved") else ""), flush=True)
 
 
 @contextmanager
