@@ -453,7 +453,8 @@ def _graceful_signals(enabled: bool):
             if time.monotonic() - box["t"] < SIGNAL_REPEAT_WINDOW:
                 return
             prev = old[signum]
-            signal.signal(signum, prev if prev is not None else signal.SIG_DFL)
+            # an ignored signal (a sweep's worker between runs) still stops at once here
+            signal.signal(signum, prev if prev not in (None, signal.SIG_IGN) else signal.SIG_DFL)
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt
             signal.raise_signal(signum)

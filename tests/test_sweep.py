@@ -16,8 +16,9 @@ import pytest
 
 from quasistatic.io import read_run
 from quasistatic.severing import RECORD_DTYPE, sever
-from quasistatic.sweep import (Sweep, add_sweep_parser, bin_realizations, main, plot_summary,
-                               load_sweep, read_summary, reduce_sweep, run_seed, run_status, run_sweep)
+from quasistatic.sweep import (Sweep, add_sweep_parser, bin_realizations, load_sweep, main,
+                               plot_summary, read_summary, reduce_sweep, run_seed, run_status,
+                               run_sweep)
 
 # 2 grid points x 2 seeds; c = -2 relaxes after every event, c = 0 at 100 records along z;
 # checkpoints every 5 events so that a killed run has something to resume from

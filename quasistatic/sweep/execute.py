@@ -171,7 +171,8 @@ def _iter_local(tasks, workers):
     # spawn: the same on Linux, macOS and Windows, and no fork of a process holding
     # threads or open HDF5 handles
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
+                             initializer=_worker_init) as ex:
         futs = {ex.submit(_execute, fn, run.params, path): run for run, fn, path in tasks}
         with _stop_on_signals(ex, futs) as stop:
             try:
@@ -195,13 +196,22 @@ def _iter_local(tasks, workers):
             raise SweepInterrupted(stop["signum"], None)
 
 
+def _worker_init():
+    """A pool worker ignores SIGINT/SIGTERM between runs (the parent decides, and a signal
+    to an idle worker would otherwise kill it and break the pool); a severing run installs
+    its own handlers while it runs."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 @contextmanager
 def _stop_on_signals(ex, futs):
     """In the main thread, while a local pool runs: the first SIGINT/SIGTERM cancels the
     runs not started and is passed on to the workers, whose runs then finish their event
     and save (a run's own handler, :func:`quasistatic.severing._graceful_signals`, takes a
     repeat within a second for the same signal); the sweep ends when they have.  A second
-    signal stops at once.  Without this a SIGTERM to the parent alone would kill it and
+    signal stops at once (the workers are killed; every run file is as at its last
+    checkpoint, written atomically).  Without this a SIGTERM to the parent alone would kill it and
     leave its workers running."""
     box = {"signum": None, "t": 0.0}
     if threading.current_thread() is not threading.main_thread():
@@ -219,8 +229,8 @@ def _stop_on_signals(ex, futs):
                 return  # the same request twice (signalled to the process group too)
             for s in sigs:
                 signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
-            for pid in workers():
-                _kill(pid, signum)
+            for pid in workers():  # their files stay as at the last checkpoint
+                _kill(pid, signal.SIGKILL)
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt
             signal.raise_signal(signum)
