@@ -90,7 +90,7 @@ def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, flo
 #: alpha0 only sets the unit of time; outside this range t or the rates leave float64
 ALPHA0_RANGE = (1e-100, 1e100)
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
-              "checkpoint_every")
+              "checkpoint_every", "local_first")
 STR_FIELDS = ("method", "preconditioner", "on_fail")
 
 
@@ -124,7 +124,11 @@ class SeverParams:
     Records (only used when ``c == 0``; otherwise every event is relaxed and recorded):
     ``record_every`` events and/or ``record_dz`` drop in z, whichever comes first.
     Solver: ``ftol`` (max |force|), ``method``, ``preconditioner``; ``on_fail`` is
-    ``"raise"`` (stop with an error) or ``"flag"`` (record ``converged = 0`` and go on).
+    ``"raise"`` (stop with an error) or ``"flag"`` (record ``converged = 0`` and go on);
+    ``local_first`` (integer R >= 1, Newton only; 0 = off, the default) relaxes the nodes
+    within R bonds of the bonds removed since the last relaxation first, the rest frozen,
+    then the whole network (:func:`quasistatic.local.relax_local_first`; measured in
+    docs/performance.md, "Session 5").
     Output: ``snapshot_every`` events (0 = none), ``checkpoint_every`` events (also the
     events at which the solver starts afresh, with or without a file).
     """
@@ -151,6 +155,7 @@ class SeverParams:
     checkpoint_every: int = 25
     z_convention: str = "pruned"
     mode: str = "shear"
+    local_first: int = 0
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
@@ -202,6 +207,10 @@ class SeverParams:
         if self.preconditioner not in PRECONDITIONERS:
             raise ValueError(f"preconditioner must be one of {', '.join(PRECONDITIONERS)}, "
                              f"got preconditioner={self.preconditioner!r}")
+        self.local_first = _integer("local_first", self.local_first, 0)
+        if self.local_first and self.method != "newton":
+            raise ValueError(f"local_first (R >= 1) needs method='newton', got "
+                             f"method={self.method!r}; local_first=0 turns it off")
         if self.on_fail not in ("raise", "flag"):
             raise ValueError(f"on_fail must be 'raise' or 'flag', got {self.on_fail!r}")
         return self
@@ -299,6 +308,13 @@ class _Runner:
         self.tau = None
         self.timings = dict(relax=0.0, prune=0.0, bookkeeping=0.0, io=0.0)
         self.snapshots = []  # (event, positions, active) not yet written
+        #: end nodes of the bonds removed since the last relaxation (``local_first``)
+        self.seeds = []
+
+    def note_removed(self, bonds) -> None:
+        """Remember the end nodes of removed bonds (lattice indices) for ``local_first``."""
+        if self.p.local_first:
+            self.seeds.append(self.net.lattice.bonds[np.asarray(bonds, np.int64)].ravel())
 
     def relax(self, cold=False) -> dict:
         """Relax the current topology warm-started from the current positions.
@@ -312,9 +328,24 @@ class _Runner:
         opts = dict(kappa_continuation=True) if (cold and p.method == "newton"
                                                   and p.kappa > 0) else {}
 
+        seeds = np.concatenate(self.seeds) if (self.seeds and not cold) else None
+        self.seeds = []
+
         def one(m, x0):
-            res = self._relax(m, x0, ftol=p.ftol, method=p.method,
-                              preconditioner=p.preconditioner, state=self.solver_state, **opts)
+            nonlocal seeds
+            if seeds is not None and p.local_first and not opts:
+                from . import local as _local
+
+                res = _local.relax_local_first(m, x0, seeds, p.local_first,
+                                               relax=self._relax, ftol=p.ftol,
+                                               method=p.method,
+                                               preconditioner=p.preconditioner,
+                                               state=self.solver_state)
+                seeds = None  # only the first call of a relaxation (uniaxial: the outer loop)
+            else:
+                res = self._relax(m, x0, ftol=p.ftol, method=p.method,
+                                  preconditioner=p.preconditioner, state=self.solver_state,
+                                  **opts)
             if not res.success and not opts and p.method == "newton" and p.kappa > 0:
                 # a hard rearrangement: retry once from the same start by kappa continuation
                 res2 = self._relax(m, x0, ftol=p.ftol, method=p.method,
@@ -380,6 +411,7 @@ class _Runner:
         (the relaxed state, which the checkpoint stores exactly).
         """
         self.solver_state = None
+        self.seeds = []  # a resumed run has none either: the same path with or without it
         if self.p.force_dependent and self.net.n_bonds > 0:
             self.model = self.net.model()
             self.tau = self.model.tensions(self.net.x.ravel())
@@ -416,6 +448,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
         raise TypeError(f"sever: unknown parameter(s) {', '.join(unknown)}")
     stored = read_run_params(out, "resume")
     stored.setdefault("mode", "shear")  # runs recorded before the modes existed
+    stored.setdefault("local_first", 0)  # runs recorded before the option existed
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
@@ -607,6 +640,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             r.timings["bookkeeping"] += time.perf_counter() - tb
             t0 = time.perf_counter()
             gone, _ = r.net.remove_bonds([b])
+            r.note_removed(np.concatenate([[b], gone]))
             r.timings["prune"] += (tp := time.perf_counter() - t0)
             row = r.topology_row()
             row.update(severed=b, tau_severed=tau_b, n_pruned=len(gone), dt=dt, log_dt=log_dt,

@@ -14,6 +14,12 @@ Usage: python validation/bench_relax.py --W 64 --events 15 --fire-events 3
            --preconditioners auto superlu
        python validation/bench_relax.py --W 64 --events 10 --fire-events 0 \
            --steps geodesic geodesic-legacy trust
+       python validation/bench_relax.py --W 32 64 --events 12 --fire-events 0 --cuts load \
+           --steps geodesic --local-first 8 16 8g     # local-first relaxation (session 5)
+
+``--local-first`` specs (R, or Rg for a growing neighbourhood R, 2R, 4R, ...) are each run
+from the same starts as the followed path (``local_first`` off), with a copy of its warm
+state, and reported with CPU times (``time.process_time``) and ratios against it.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ import time
 import numpy as np
 
 import quasistatic as q
+from quasistatic.local import relax_local_first
 from quasistatic.solvers import relax
 
 
@@ -76,13 +83,22 @@ def pick_cut(net, x, rng, cuts="random"):
     return int(rng.choice(act))
 
 
+def local_spec(spec):
+    """``"16"`` -> (16, False); ``"8g"`` -> (8, True) (growing neighbourhood)."""
+    grow = spec.endswith("g")
+    return int(spec[:-1] if grow else spec), grow
+
+
 def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, steps=("geodesic",),
-           preconditioner="auto", cuts="random"):
+           preconditioner="auto", cuts="random", local_first=()):
     rows = []
     for e in range(n):
         b = pick_cut(net, x, rng, cuts)
+        before = net.active.copy()
         net.active[b] = False
         net.prune()
+        # the cut bond and the bonds pruned with it: their end nodes seed the neighbourhood
+        seeds = net.lattice.bonds[np.flatnonzero(before & ~net.active)].ravel()
         m = net.model()
         # every step kind from the same start (the first kind's path is followed)
         extra = {}
@@ -95,10 +111,22 @@ def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, 
             extra[f"ok_{k}"] = bool(rk.success)
             extra[f"setups_{k}"] = rk.n_setups
             extra[f"cert_{k}"] = (rk.min_check or {}).get("certificate")
+        for spec in local_first:
+            R, grow = local_spec(spec)
+            c0 = time.process_time()
+            rk = relax_local_first(m, x, seeds, R, grow=grow, state=copy_state(state),
+                                   preconditioner=preconditioner, **variant_options(steps[0]))
+            loc = rk["local"]
+            extra.update({f"cpu_L{spec}": time.process_time() - c0, f"nit_L{spec}": rk.nit,
+                          f"setups_L{spec}": rk.n_setups, f"ok_L{spec}": bool(rk.success),
+                          f"lnit_L{spec}": loc["nit"], f"lsetups_L{spec}": loc["n_setups"],
+                          f"lfree_L{spec}": loc["n_free"], f"lR_L{spec}": loc["radius"],
+                          f"E_L{spec}": rk.energy})
         t = time.perf_counter()
+        c0 = time.process_time()
         r = relax(m, x, state=state, preconditioner=preconditioner, **variant_options(steps[0]))
         dt = time.perf_counter() - t
-        row = dict(event=e, t=dt, **extra, nit=r.nit, cg=r.cg_iters, setups=r.n_setups,
+        row = dict(event=e, t=dt, cpu=time.process_time() - c0, **extra, nit=r.nit, cg=r.cg_iters, setups=r.n_setups,
                    success=bool(r.success), method=r.method_used, energy=r.energy,
                    cert=(r.min_check or {}).get("certificate"),
                    fire_fallback_iters=r.fire_iters,
@@ -138,6 +166,9 @@ def main(argv=None):
     ap.add_argument("--steps", nargs="+", default=["geodesic", "trust"],
                     help="Newton step kinds; the first one's path is followed, the others "
                          "are timed from the same starts")
+    ap.add_argument("--local-first", nargs="*", default=[],
+                    help="local-first variants timed from the same starts as the followed "
+                         "path: R (fixed graph radius) or Rg (growing R, 2R, 4R, ...)")
     ap.add_argument("--preconditioners", nargs="+", default=["auto"],
                     help="run the whole scene (cold start and the same cut sequence) once per "
                          "preconditioner, e.g. 'auto superlu', and print the time ratios")
@@ -188,7 +219,8 @@ def _cut_sequence(a, goals, prec, W, net, r, cuts):
     print(f"## W={W} cuts={cuts}", flush=True)
     rng = np.random.default_rng(a.seed + 100)
     rows, _, _ = events(net, r.x, copy_state(r.state), a.events, rng, a.fire_events,
-                        a.fire_maxiter, steps=a.steps, preconditioner=prec, cuts=cuts)
+                        a.fire_maxiter, steps=a.steps, preconditioner=prec, cuts=cuts,
+                        local_first=a.local_first)
     t = np.array([row["t"] for row in rows])
     nit = np.array([row["nit"] for row in rows])
     ok = np.mean([row["success"] for row in rows])
@@ -213,6 +245,8 @@ def _cut_sequence(a, goals, prec, W, net, r, cuts):
               f"success {np.mean([row[f'ok_{k}'] for row in rows]):.0%}; "
               f"time ratio {a.steps[0]}/{k}: median of ratios "
               f"{np.median(t / tk):.2f}, ratio of medians {med / np.median(tk):.2f}")
+    if a.local_first:
+        _local_summary(W, rows, a.local_first)
     fr = [row for row in rows if "t_fire2" in row]
     if fr:
         sp_ = [row["t_fire2"] / row["t"] for row in fr]
@@ -223,6 +257,37 @@ def _cut_sequence(a, goals, prec, W, net, r, cuts):
               f"{[float('%.1e' % (abs(row['fire2_energy'] - row['energy']) / abs(row['energy']))) for row in fr]}")
     return dict(cold=r.time["total"], median=med, mean=float(t.mean()),
                 n_nodes=net.n_nodes, times=t.tolist())
+
+
+def _local_summary(W, rows, specs):
+    """CPU per relaxation, factorisations and LM/Newton steps of each local-first variant
+    against the followed (default) path from the same starts."""
+    def d(v):
+        v = np.asarray(v, float)
+        return (f"mean {v.mean():.3f} median {np.median(v):.3f} p90 {np.percentile(v, 90):.3f} "
+                f"max {v.max():.3f}")
+    c = np.array([row["cpu"] for row in rows])
+    su = np.array([row["setups"] for row in rows])
+    ni = np.array([row["nit"] for row in rows])
+    print(f"W={W}: default (followed), CPU s per relaxation: {d(c)}; factorisations mean "
+          f"{su.mean():.1f} median {np.median(su):.0f}; steps mean {ni.mean():.1f} median "
+          f"{np.median(ni):.0f}")
+    for spec in specs:
+        ck = np.array([row[f"cpu_L{spec}"] for row in rows])
+        sk = np.array([row[f"setups_L{spec}"] for row in rows])
+        nk = np.array([row[f"nit_L{spec}"] for row in rows])
+        ls = np.array([row[f"lsetups_L{spec}"] for row in rows])
+        ln = np.array([row[f"lnit_L{spec}"] for row in rows])
+        lf = np.array([row[f"lfree_L{spec}"] for row in rows])
+        dE = np.array([abs(row[f"E_L{spec}"] - row["energy"]) / abs(row["energy"]) for row in rows])
+        ok = np.mean([row[f"ok_L{spec}"] for row in rows])
+        print(f"W={W}: local_first={spec}: CPU s per relaxation: {d(ck)}; ratio to default: "
+              f"mean {ck.mean() / c.mean():.2f}, median of ratios {np.median(ck / c):.2f}; "
+              f"global factorisations mean {sk.mean():.1f} median {np.median(sk):.0f} "
+              f"(default {su.mean():.1f}); global steps mean {nk.mean():.1f} median "
+              f"{np.median(nk):.0f}; local phase: steps mean {ln.mean():.1f}, factorisations "
+              f"mean {ls.mean():.1f}, free nodes median {np.median(lf):.0f}; success {ok:.0%}; "
+              f"|E - E_default|/|E| max {dE.max():.1e} ({int(np.sum(dE > 1e-8))} events > 1e-8)")
 
 
 def _scaling(summary, cuts):

@@ -4,6 +4,7 @@ per-event cost (issue 10, item 1).
     python validation/bench_severing.py                        # W = 32 and 64, c = -50, 0, +50
     python validation/bench_severing.py --W 128 --c -50 --max-events 300
     python validation/bench_severing.py --W 32 --c 0 --csv out.csv --append
+    python validation/bench_severing.py --W 32 --c -50 --local-first 0 8   # with and without
 
 Scene: z0 = 3.6 -> z_min = 2.4, gamma = 0.2, kappa = 1e-5, seed 1, ftol = 1e-10 (the package's
 defaults otherwise); c = 0 relaxes at 100 records (every 0.012 in z), c != 0 after every
@@ -29,28 +30,50 @@ import time
 import numpy as np
 
 import quasistatic as qs
+import quasistatic.local as local
 import quasistatic.solvers as solvers
+from quasistatic.transition import first_crossing
 
 
 class _Recorder:
-    """Wraps ``quasistatic.solvers.relax`` to log every relaxation's counts and time."""
+    """Wraps ``quasistatic.solvers.relax`` (and ``quasistatic.local.relax_local_first``,
+    which calls it twice: the calls inside it are not counted separately) to log every
+    relaxation's wall and CPU time, steps and factorisations (global phase; the local
+    phase's own steps, factorisations and wall time beside them)."""
 
     def __init__(self):
         self.rows = []
         self._orig = solvers.relax
+        self._orig_local = local.relax_local_first
 
     def __enter__(self):
-        def relax(*a, **k):
-            t0 = time.perf_counter()
-            r = self._orig(*a, **k)
-            self.rows.append((time.perf_counter() - t0, int(r.nit), int(r.n_setups),
-                              bool(r.success)))
-            return r
-        solvers.relax = relax
+        depth = [0]
+
+        def wrap(fn):
+            def recorded(*a, **k):
+                if depth[0]:
+                    return fn(*a, **k)
+                depth[0] += 1
+                try:
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    r = fn(*a, **k)
+                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                finally:
+                    depth[0] -= 1
+                loc = r.get("local") or {}
+                self.rows.append((wall, int(r.nit), int(r.n_setups), bool(r.success), cpu,
+                                  loc.get("nit", 0), loc.get("n_setups", 0),
+                                  loc.get("time", 0.0)))
+                return r
+            return recorded
+
+        solvers.relax = wrap(self._orig)
+        local.relax_local_first = wrap(self._orig_local)
         return self
 
     def __exit__(self, *exc):
         solvers.relax = self._orig
+        local.relax_local_first = self._orig_local
 
 
 def _dist(v):
@@ -61,9 +84,10 @@ def _dist(v):
                 p99=float(np.percentile(v, 99)), max=float(v.max()), mean=float(v.mean()))
 
 
-def run_case(W, c, max_events, tmp, seed=1):
-    out = os.path.join(tmp, f"bench_W{W}_c{c:g}.h5")
-    kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag")
+def run_case(W, c, max_events, tmp, seed=1, local_first=0):
+    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}.h5")
+    kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag",
+              local_first=local_first)
     if c == 0:
         kw["record_dz"] = (3.6 - 2.4) / 100
     if max_events:
@@ -77,12 +101,15 @@ def run_case(W, c, max_events, tmp, seed=1):
     # the first relaxation is the cold start (affine state); a warm event that retries by
     # continuation makes two relax calls, counted here as two relaxations
     cold = rows[0][0] if rows else np.nan
-    warm = np.array(rows[1:], dtype=float).reshape(-1, 4)
-    t, nit, nset = warm[:, 0], warm[:, 1], warm[:, 2]
+    warm = np.array(rows[1:], dtype=float).reshape(-1, 8)
+    t, nit, nset, tcpu = warm[:, 0], warm[:, 1], warm[:, 2], warm[:, 4]
+    lnit, lset, lt = warm[:, 5], warm[:, 6], warm[:, 7]
+    rel = ev[(ev["relaxed"] == 1) & (ev["n_bonds"] > 0)]
+    zstar = first_crossing(rel["z"], rel["bend_fraction"], 0.5, direction=-1)
     s = np.sort(t)[::-1]
     top = s[: max(1, len(s) // 10)].sum() / s.sum() if len(s) else np.nan
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-    return dict(W=W, c=c, events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
+    return dict(W=W, c=c, local_first=local_first, events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
                 cold_s=cold,
                 relax_s=float(t.sum()), finished=res.stop_reason.startswith("z <=")
                 or res.stop_reason.startswith("nothing"), stop=res.stop_reason,
@@ -90,6 +117,10 @@ def run_case(W, c, max_events, tmp, seed=1):
                 **{f"t_{k}": v for k, v in _dist(t).items()},
                 **{f"steps_{k}": v for k, v in _dist(nit).items()},
                 **{f"fact_{k}": v for k, v in _dist(nset).items()},
+                **{f"cpu_{k}": v for k, v in _dist(tcpu).items()},
+                local_steps=float(lnit.sum()), local_fact=float(lset.sum()),
+                local_wall_s=float(lt.sum()), z_star=zstar,
+                H_end=float(rel["H_total"][-1]) if len(rel) else np.nan,
                 n_nodes=int(res.network.lattice.n_nodes))
 
 
@@ -102,22 +133,28 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--csv", help="write (or with --append, add) the results to this CSV")
     ap.add_argument("--append", action="store_true")
+    ap.add_argument("--local-first", type=int, nargs="+", default=[0],
+                    help="SeverParams.local_first values (0: off, the default; R >= 1: relax "
+                         "the cut's R-neighbourhood first); each runs the same cases, ratios "
+                         "against the first value are printed")
     a = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for W in a.W:
             for c in a.c:
-                r = run_case(W, c, a.max_events, tmp, seed=a.seed)
-                rows.append(r)
-                print(f"W={W} c={c:g}: {r['events']} events, {r['relaxations']} relaxations, "
-                      f"{r['wall_s']:.1f} s end to end ({r['stop']})", flush=True)
-                if a.csv:
-                    new = not (a.append or rows[:-1]) or not os.path.exists(a.csv)
-                    with open(a.csv, "w" if new else "a", newline="") as f:
-                        w = csv.DictWriter(f, fieldnames=list(r))
-                        if new:
-                            w.writeheader()
-                        w.writerow(r)
+                for R in a.local_first:
+                    r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R)
+                    rows.append(r)
+                    print(f"W={W} c={c:g} local_first={R}: {r['events']} events, "
+                          f"{r['relaxations']} relaxations, {r['wall_s']:.1f} s end to end, "
+                          f"{r['cpu_s']:.1f} s CPU ({r['stop']})", flush=True)
+                    if a.csv:
+                        new = not (a.append or rows[:-1]) or not os.path.exists(a.csv)
+                        with open(a.csv, "w" if new else "a", newline="") as f:
+                            w = csv.DictWriter(f, fieldnames=list(r))
+                            if new:
+                                w.writeheader()
+                            w.writerow(r)
     print(f"\n{'W':>4} {'c':>5} {'events':>6} {'wall s':>8} {'cpu s':>7} {'cold s':>7} | per relaxation: "
           f"{'t med':>6} {'p90':>6} {'p99':>6} {'max':>6} {'mean':>6} | steps med/p90/p99/max "
           f"| fact. med/p90/p99/max | top10%")
@@ -129,8 +166,24 @@ def main():
               f"{r['fact_median']:.0f}/{r['fact_p90']:.0f}/{r['fact_p99']:.0f}/"
               f"{r['fact_max']:.0f} | {100 * r['top10_share']:.0f} %"
               + ("" if r["finished"] else f"  (cut short: {r['stop']})"))
+    if len(a.local_first) > 1:
+        print(f"\nlocal_first (ratios against local_first={a.local_first[0]}, same run):")
+        print(f"{'W':>4} {'c':>5} {'R':>3} | CPU s, ratio | CPU per relaxation med/p90/max/mean"
+              f" | global steps sum, fact. sum | local steps, fact., wall s | z* crossover")
+        for r in rows:
+            b = next(x for x in rows if x["W"] == r["W"] and x["c"] == r["c"]
+                     and x["local_first"] == a.local_first[0])
+            print(f"{r['W']:>4} {r['c']:>5.0f} {r['local_first']:>3} | {r['cpu_s']:7.1f} "
+                  f"{r['cpu_s'] / b['cpu_s']:5.2f} | {r['cpu_median']:.3f}/{r['cpu_p90']:.3f}/"
+                  f"{r['cpu_max']:.2f}/{r['cpu_mean']:.3f} | "
+                  f"{r['steps_mean'] * r['relaxations']:.0f}, "
+                  f"{r['fact_mean'] * r['relaxations']:.0f} | {r['local_steps']:.0f}, "
+                  f"{r['local_fact']:.0f}, {r['local_wall_s']:.1f} | {r['z_star']:.4f}"
+                  f" (diff {r['z_star'] - b['z_star']:+.4f})")
     by = {}
     for r in rows:
+        if r["local_first"] != a.local_first[0]:
+            continue
         by.setdefault(r["c"], []).append(r)
     for c, rs in by.items():
         rs = sorted(rs, key=lambda r: r["n_nodes"])
