@@ -115,7 +115,8 @@ def relax_local_first(model: EnergyModel, x0, seeds, radius: int, *, relax=None,
     local_rtol : the local phase stops at max |f| < max(ftol, local_rtol * f0), f0 the
         initial max |force| of the whole network (units mu)
     local_maxiter : step cap of each local phase
-    **kw : passed to both calls (``method``, ``preconditioner``, ...)
+    **kw : passed to the global call, and to the local one except ``maxiter``,
+        ``callback`` and ``kappa_continuation`` (``method``, ``preconditioner``, ...)
 
     Returns
     -------
@@ -137,6 +138,9 @@ def relax_local_first(model: EnergyModel, x0, seeds, radius: int, *, relax=None,
     target = max(ftol, local_rtol * f0)
     info = dict(radius=radius, n_free=0, nit=0, n_setups=0, time=0.0, fmax_in=f0,
                 fmax_out=f0, energy_drop=0.0, rounds=0)
+    # the local phase takes its own step cap, no callback and no kappa continuation
+    kw_local = {k: v for k, v in kw.items()
+                if k not in ("maxiter", "callback", "kappa_continuation")}
     G = bond_graph(model)
     used = np.asarray(model.used, bool)
     n_used = max(int(used.sum()), 1)
@@ -154,7 +158,7 @@ def relax_local_first(model: EnergyModel, x0, seeds, radius: int, *, relax=None,
             break
         st = SolverState(n_dof=model.n_dof, pin=int(frozen[0]))
         E_in = sub.energy(x)
-        r = relax(sub, x, ftol=target, state=st, maxiter=local_maxiter, **kw)
+        r = relax(sub, x, ftol=target, state=st, maxiter=local_maxiter, **kw_local)
         info["rounds"] += 1
         info["nit"] += int(r.nit)
         info["n_setups"] += int(r.n_setups)

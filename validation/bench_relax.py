@@ -83,10 +83,20 @@ def pick_cut(net, x, rng, cuts="random"):
     return int(rng.choice(act))
 
 
-def local_spec(spec):
-    """``"16"`` -> (16, False); ``"8g"`` -> (8, True) (growing neighbourhood)."""
-    grow = spec.endswith("g")
-    return int(spec[:-1] if grow else spec), grow
+def local_spec(spec, step="geodesic"):
+    """``"16"`` -> (16, False, options of ``step``); ``"8g"`` -> (8, True, ...) (growing
+    neighbourhood); ``"16:rtol=1e-2,maxit=50"`` sets the local phase's ``local_rtol`` and
+    ``local_maxiter``; other ``key=val`` override geo_options of both phases."""
+    r, _, over = spec.partition(":")
+    grow = r.endswith("g")
+    mine = {"rtol": "local_rtol", "maxit": "local_maxiter"}
+    kv = [t.split("=") for t in over.split(",")] if over else []
+    geo = ",".join(f"{k}={v}" for k, v in kv if k not in mine)
+    opts = variant_options(f"{step}:{geo}" if geo else step)
+    for k, v in kv:
+        if k in mine:
+            opts[mine[k]] = int(v) if k == "maxit" else float(v)
+    return int(r[:-1] if grow else r), grow, opts
 
 
 def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, steps=("geodesic",),
@@ -107,15 +117,16 @@ def events(net, x, state, n, rng, fire_events=0, fire_maxiter=40000, log=print, 
             rk = relax(m, x, state=copy_state(state), preconditioner=preconditioner,
                        **variant_options(k))
             extra[f"t_{k}"] = time.perf_counter() - t
+            extra[f"E_{k}"] = rk.energy
             extra[f"nit_{k}"] = rk.nit
             extra[f"ok_{k}"] = bool(rk.success)
             extra[f"setups_{k}"] = rk.n_setups
             extra[f"cert_{k}"] = (rk.min_check or {}).get("certificate")
         for spec in local_first:
-            R, grow = local_spec(spec)
+            R, grow, opts = local_spec(spec, steps[0])
             c0 = time.process_time()
             rk = relax_local_first(m, x, seeds, R, grow=grow, state=copy_state(state),
-                                   preconditioner=preconditioner, **variant_options(steps[0]))
+                                   preconditioner=preconditioner, **opts)
             loc = rk["local"]
             extra.update({f"cpu_L{spec}": time.process_time() - c0, f"nit_L{spec}": rk.nit,
                           f"setups_L{spec}": rk.n_setups, f"ok_L{spec}": bool(rk.success),
