@@ -474,6 +474,30 @@ def test_demo_cold_start_reaches_a_minimum():
     assert _fmax(m, r.x) < 1e-10 and check_minimum(m, r.x)["passed"]
 
 
+def test_steihaug_huge_or_nan_trust_radius_is_unbounded_not_an_overflow():
+    # a radius doubled ~500 times (finite, > 1e154): delta**2 overflowed, the boundary
+    # step became inf and the caller's step NaN (W = 64 runs, session 5); it is now the
+    # unbounded case, with that case's bounded negative-curvature step
+    import scipy.sparse as sp
+    import warnings
+
+    from quasistatic.solvers.newton import DELTA_MAX, steihaug
+
+    A = sp.diags([1.0, -1e-3, 2.0]).tocsr()
+    g = np.array([1.0, 1e-6, -0.5])
+    ref, _ = steihaug(A, g, lambda r: r, np.inf, 1e-12, 10)
+    for delta in (1e160, 1e300, np.nan, 10 * DELTA_MAX):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            p, info = steihaug(A, g, lambda r: r, delta, 1e-12, 10)
+        assert np.all(np.isfinite(p)) and info["exit"] == "negcurv" and g @ p < 0
+        assert np.array_equal(p, ref)
+    # below the bound the radius still binds
+    p, info = steihaug(A, g, lambda r: r, 0.5, 1e-12, 10)
+    assert info["exit"] in ("boundary", "negcurv")
+    assert np.sqrt(info["pMp"]) == pytest.approx(0.5, rel=1e-12)
+
+
 def test_steihaug_unbounded_negative_curvature_step_is_finite_and_descending():
     # delta = inf and a direction of negative curvature: a unit step in the preconditioner's
     # norm, but bounded in every component however the preconditioner scales the soft

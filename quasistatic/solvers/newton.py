@@ -45,6 +45,11 @@ SETUP_COST_IN_CG_ITERS = 15.0
 #: bound on an unbounded negative-curvature step in units of max(1, |p|_inf), see steihaug
 S_NEGCURV_MAX = 1e8
 
+#: a trust radius (M-norm) above this is no constraint and is treated as unbounded: the
+#: radius doubles at every good capped step, and after ~500 of them delta**2 overflowed to
+#: inf and the boundary step to NaN (W = 64, gamma = 0.3, c = +50 runs of session 5)
+DELTA_MAX = 1e100
+
 
 def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
     """Steihaug-Toint truncated PCG for ``min g.p + p.A p / 2`` s.t. ``||p||_M <= delta``.
@@ -60,6 +65,8 @@ def steihaug(A, g, msolve, delta, tol, maxiter, tol_abs=0.0):
     d = -z
     rz = float(r @ z)
     pMp, pMd, dMd = 0.0, 0.0, rz
+    if not delta < DELTA_MAX:  # (NaN too)
+        delta = np.inf
     d2 = delta * delta
 
     def to_boundary(pMp, pMd, dMd):
@@ -442,6 +449,8 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
                 delta = 0.25 * pnormM
             elif rho > 0.75 and (info["exit"] in ("boundary", "negcurv") or s < 1.0):
                 delta = 2.0 * max(delta if np.isfinite(delta) else 0.0, pnormM)
+        if not delta < DELTA_MAX:
+            delta = np.inf
         if verbose:
             print(f"it {counts['nit']:4d} E={E:.12e} fmax={fm:.2e} exit={info['exit']:9s} "
                   f"cg={info['iters']:4d} fresh={fresh} exact={getattr(state.precond, 'exact', None)} "
