@@ -47,7 +47,7 @@ S_NEGCURV_MAX = 1e8
 
 #: a trust radius (M-norm) above this is no constraint and is treated as unbounded: the
 #: radius doubles at every good capped step, and after ~500 of them delta**2 overflowed to
-#: inf and the boundary step to NaN (W = 64, gamma = 0.3, c = +50 runs of session 5)
+#: inf and the boundary step to NaN (W = 64, gamma = 0.3 runs of session 5)
 DELTA_MAX = 1e100
 
 
