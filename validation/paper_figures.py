@@ -172,7 +172,7 @@ def main(argv=None):
             boundary = json.load(f).get("z_c", {})
     zedges = np.linspace(a.z_min, a.z0, 40)
     # the study's runs start at their strain's z0 and stop after the stress drop
-    tag = " (runs of the feedback-shift study: windowed per strain)" if a.study else ""
+    tag = "\n(runs of the feedback-shift study, windowed per strain)" if a.study else ""
     plt = _plt()
     files = []
 
