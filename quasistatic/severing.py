@@ -487,7 +487,8 @@ def _graceful_signals(enabled: bool):
                 return
             prev = old[signum]
             # an ignored signal (a sweep's worker between runs) still stops at once here
-            signal.signal(signum, prev if prev not in (None, signal.SIG_IGN) else signal.SIG_DFL)
+            signal.signal(signum,
+                          prev if prev not in (None, signal.SIG_IGN) else signal.SIG_DFL)
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt
             signal.raise_signal(signum)

@@ -318,7 +318,8 @@ def _w_style(W, W0):
 def plot(summary, out, est="crossover") -> list[str]:
     """Four panels for one estimator: Delta z* against gamma per c and W (kappa = 1e-5),
     Delta z* against c at each strain with more than one c, the kappa dependence (W = 32
-    or the smallest W), and Delta z* against W.  Error bars: +- 1 standard error of the paired differences."""
+    or the smallest W), and Delta z* against W.  Error bars: +- 1 standard error of the
+    paired differences."""
     import matplotlib
 
     matplotlib.use("Agg")

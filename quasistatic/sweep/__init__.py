@@ -52,14 +52,15 @@ expansion), :mod:`~quasistatic.sweep.execute` (running), :mod:`~quasistatic.swee
 from .protocols import (GRID_KEYS, PROTOCOLS, ProtocolInfo, _INFO, register_protocol,
                         run_sever, run_shear, run_status)
 from .spec import SPEC_KEYS, Run, Sweep, _cast, _fmt, load_sweep, run_seed
-from .execute import (SweepInterrupted, SweepReport, _execute, _mismatch, _write_manifest, is_sweep_dir,
-                      read_manifest, run_sweep)
+from .execute import (SweepInterrupted, SweepReport, _execute, _mismatch, _write_manifest,
+                      is_sweep_dir, read_manifest, run_sweep)
 from .reduce import SUMMARY_FORMAT, bin_realizations, read_summary, reduce_sweep
 from .figures import plot_summary
 from .cli import add_sweep_parser, cmd_sweep, main
 
 __all__ = ["GRID_KEYS", "PROTOCOLS", "ProtocolInfo", "register_protocol", "run_sever",
            "run_shear", "run_status", "SPEC_KEYS", "Run", "Sweep", "load_sweep", "run_seed",
-           "SweepReport", "SweepInterrupted", "is_sweep_dir", "read_manifest", "run_sweep", "SUMMARY_FORMAT",
+           "SweepReport", "SweepInterrupted", "is_sweep_dir", "read_manifest", "run_sweep",
+           "SUMMARY_FORMAT",
            "bin_realizations", "read_summary", "reduce_sweep", "plot_summary",
            "add_sweep_parser", "cmd_sweep", "main"]

@@ -211,8 +211,8 @@ def _stop_on_signals(ex, futs):
     and save (a run's own handler, :func:`quasistatic.severing._graceful_signals`, takes a
     repeat within a second for the same signal); the sweep ends when they have.  A second
     signal stops at once (the workers are killed; every run file is as at its last
-    checkpoint, written atomically).  Without this a SIGTERM to the parent alone would kill it and
-    leave its workers running."""
+    checkpoint, written atomically).  Without this a SIGTERM to the parent alone would kill
+    it and leave its workers running."""
     box = {"signum": None, "t": 0.0}
     if threading.current_thread() is not threading.main_thread():
         yield box
