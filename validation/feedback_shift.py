@@ -167,36 +167,44 @@ def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=Non
             fh.flush()
 
 
-def collect(runs) -> list[dict]:
-    """One row per finished run in any block directory under ``runs`` (duplicates of the
-    same (W, z0, gamma, kappa, c, seed) in two blocks are the same run: kept once)."""
-    rows, seen = [], set()
-    for d in sorted(glob.glob(os.path.join(runs, "W=*"))):
+def finished_runs(runs, W=None):
+    """``(run, path)`` of every finished run in the block directories under ``runs`` (of
+    size ``W`` only, if given); a run in two blocks (the same (W, z0, gamma, kappa, c,
+    seed)) is given once."""
+    seen = set()
+    for d in sorted(glob.glob(os.path.join(runs, "W=*" if W is None else f"W={W}_*"))):
         if not os.path.exists(os.path.join(d, "sweep.json")):
             continue
         with open(os.path.join(d, "sweep.json")) as f:
             sw = load_sweep(json.load(f)["sweep"])
         for run in sw.runs():
             path = os.path.join(d, run.name)
-            if run_status(path) != "finished":
-                continue
             p = run.params
             key = (p["W"], p["z0"], p["gamma"], p["kappa"], p["c"], run.seed)
-            if key in seen:
+            if key in seen or run_status(path) != "finished":
                 continue
             seen.add(key)
-            rr = read_run(path)
-            ev = rr["events"]
-            rel = ev[ev["relaxed"] == 1]
-            est = transition_z(ev)
-            rows.append(dict(W=p["W"], gamma=p["gamma"], kappa=p["kappa"], c=p["c"],
-                             z0=p["z0"], z_min=p["z_min"], sigma_min=p["sigma_min"],
-                             realization=run.realization, seed=run.seed,
-                             n_events=int(len(ev) - 1), n_relaxed=int(len(rel)),
-                             unconverged=int(np.sum(rel["converged"] == 0)),
-                             z_end=float(ev["z"][-1]),
-                             stop_reason=str(rr.get("stop_reason") or ""),
-                             **est, file=os.path.relpath(path, runs)))
+            yield run, path
+
+
+def collect(runs) -> list[dict]:
+    """One row per finished run in any block directory under ``runs`` (duplicates of the
+    same (W, z0, gamma, kappa, c, seed) in two blocks are the same run: kept once)."""
+    rows = []
+    for run, path in finished_runs(runs):
+        p = run.params
+        rr = read_run(path)
+        ev = rr["events"]
+        rel = ev[ev["relaxed"] == 1]
+        est = transition_z(ev)
+        rows.append(dict(W=p["W"], gamma=p["gamma"], kappa=p["kappa"], c=p["c"],
+                         z0=p["z0"], z_min=p["z_min"], sigma_min=p["sigma_min"],
+                         realization=run.realization, seed=run.seed,
+                         n_events=int(len(ev) - 1), n_relaxed=int(len(rel)),
+                         unconverged=int(np.sum(rel["converged"] == 0)),
+                         z_end=float(ev["z"][-1]),
+                         stop_reason=str(rr.get("stop_reason") or ""),
+                         **est, file=os.path.relpath(path, runs)))
     rows.sort(key=lambda r: (r["W"], r["kappa"], r["gamma"], r["c"], r["realization"]))
     return rows
 

@@ -93,25 +93,15 @@ def study_tables(runs, W) -> dict:
     ``feedback_shift.py`` left under ``runs`` (its block directories; a run in two blocks
     counted once).  These runs are windowed: each strain starts at its own z0 and stops
     early after the stress drop (docs/validation.md section 3b)."""
-    import glob
+    from feedback_shift import finished_runs
 
     from quasistatic.io import read_run
-    from quasistatic.sweep import load_sweep, run_status
 
-    res, seen = {}, set()
-    for d in sorted(glob.glob(os.path.join(runs, f"W={W}_*"))):
-        if not os.path.exists(os.path.join(d, "sweep.json")):
-            continue
-        with open(os.path.join(d, "sweep.json")) as f:
-            sw = load_sweep(json.load(f)["sweep"])
-        for run in sw.runs():
-            path = os.path.join(d, run.name)
-            p = run.params
-            key = (p["W"], p["gamma"], p["kappa"], p["c"])
-            if (key, run.seed) in seen or run_status(path) != "finished":
-                continue
-            seen.add((key, run.seed))
-            res.setdefault(key, []).append(read_run(path)["events"])
+    res = {}
+    for run, path in finished_runs(runs, W):
+        p = run.params
+        res.setdefault((p["W"], p["gamma"], p["kappa"], p["c"]), []).append(
+            read_run(path)["events"])
     return res
 
 
