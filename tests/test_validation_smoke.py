@@ -65,6 +65,25 @@ def test_paper_figures_smoke(tmp_path):
         assert (tmp_path / f).stat().st_size > 5000
 
 
+def test_bench_severing_per_event_table(tmp_path, capsys):
+    import bench_severing
+
+    out = tmp_path / "ev.csv"
+    bench_severing.main(["--W", "8", "--c", "-50", "--per-event", str(out), "--by-z"])
+    rows = list(csv.DictReader(open(out)))
+    assert rows and all(r["matched"] == "True" for r in rows)
+    # one row per warm relaxation, matched to relaxed events in order (event 0 = cold start)
+    ev = [int(r["event"]) for r in rows]
+    assert ev == sorted(ev) and ev[0] >= 1 and len(set(ev)) == len(ev)
+    z = np.array([float(r["z"]) for r in rows])
+    assert np.all(np.isfinite(z)) and z[-1] < z[0]
+    assert all(int(r["steps"]) >= 0 and float(r["cpu_s"]) >= 0 for r in rows)
+    text = capsys.readouterr().out
+    shares = [float(line.split()[4].rstrip("%")) for line in text.splitlines()
+              if line.startswith("(") and "]" in line]
+    assert shares and abs(sum(shares) - 100.0) < 0.5  # the bands cover every event here
+
+
 def test_threshold_fit_recovers_a_known_power_law():
     import phase_boundary
 

@@ -5,6 +5,7 @@ per-event cost (issue 10, item 1).
     python validation/bench_severing.py --W 128 --c -50 --max-events 300
     python validation/bench_severing.py --W 32 --c 0 --csv out.csv --append
     python validation/bench_severing.py --W 32 --c -50 --local-first 0 8   # with and without
+    python validation/bench_severing.py --W 32 --c -50 --per-event ev.csv --by-z  # cost by z
 
 Scene: z0 = 3.6 -> z_min = 2.4, gamma = 0.2, kappa = 1e-5, seed 1, ftol = 1e-10 (the package's
 defaults otherwise); c = 0 relaxes at 100 records (every 0.012 in z), c != 0 after every
@@ -84,6 +85,49 @@ def _dist(v):
                 p99=float(np.percentile(v, 99)), max=float(v.max()), mean=float(v.mean()))
 
 
+#: z bands of the cost-by-z table (``--by-z``): rigid, transition, floppy, far below
+Z_BANDS = ((3.3, 3.7), (3.1, 3.3), (2.9, 3.1), (2.7, 2.9), (0.0, 2.7))
+
+
+def per_event_rows(r):
+    """One dict per warm relaxation of a case: event, z, sigma_xy, H_total, steps,
+    factorisations, wall and CPU s.  The relaxations are matched to the relaxed events in
+    order; when a retry made two relax calls for one event the match is not possible and
+    z / sigma_xy / H_total are NaN (said in the ``matched`` column)."""
+    ev, warm = r["_records"], r["_warm"]
+    rel = np.flatnonzero(ev["relaxed"] == 1)[1:]  # event 0 is the cold start
+    ok = len(rel) == len(warm)
+    out = []
+    for i, w in enumerate(warm):
+        e = ev[rel[i]] if ok else None
+        out.append(dict(W=r["W"], c=r["c"], local_first=r["local_first"],
+                        event=int(rel[i]) if ok else -1,
+                        z=float(e["z"]) if ok else np.nan,
+                        sigma_xy=float(e["sigma_xy"]) if ok else np.nan,
+                        H_total=float(e["H_total"]) if ok else np.nan,
+                        steps=int(w[1]), factorisations=int(w[2]), wall_s=float(w[0]),
+                        cpu_s=float(w[4]), matched=ok))
+    return out
+
+
+def by_z_table(rows):
+    """Lines of the cost-by-z table of one case's :func:`per_event_rows`."""
+    cpu = np.array([r["cpu_s"] for r in rows])
+    z = np.array([r["z"] for r in rows])
+    st = np.array([r["steps"] for r in rows])
+    s = np.array([r["sigma_xy"] for r in rows])
+    lines = [f"{'z band':>12} {'events':>6} {'CPU s':>7} {'share':>6} {'steps mean':>10} "
+             f"{'|sigma_xy| median':>17}"]
+    for lo, hi in Z_BANDS:
+        m = (z > lo) & (z <= hi)
+        if not m.any():
+            continue
+        lines.append(f"({lo:.1f}, {hi:.1f}] {m.sum():>6} {cpu[m].sum():>7.1f} "
+                     f"{100 * cpu[m].sum() / cpu.sum():>5.1f}% {st[m].mean():>10.1f} "
+                     f"{np.median(np.abs(s[m])):>17.1e}")
+    return lines
+
+
 def run_case(W, c, max_events, tmp, seed=1, local_first=0):
     out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}.h5")
     kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag",
@@ -121,10 +165,10 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0):
                 local_steps=float(lnit.sum()), local_fact=float(lset.sum()),
                 local_wall_s=float(lt.sum()), z_star=zstar,
                 H_end=float(rel["H_total"][-1]) if len(rel) else np.nan,
-                n_nodes=int(res.network.lattice.n_nodes))
+                n_nodes=int(res.network.lattice.n_nodes), _records=ev, _warm=warm)
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--c", type=float, nargs="+", default=[-50.0, 0.0, 50.0])
@@ -133,18 +177,35 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--csv", help="write (or with --append, add) the results to this CSV")
     ap.add_argument("--append", action="store_true")
+    ap.add_argument("--per-event", metavar="CSV",
+                    help="write one row per warm relaxation (event, z, sigma_xy, steps, "
+                         "factorisations, CPU s) of every case to this CSV")
+    ap.add_argument("--by-z", action="store_true",
+                    help="print each case's cost by z band (rigid, transition, floppy)")
     ap.add_argument("--local-first", type=int, nargs="+", default=[0],
                     help="SeverParams.local_first values (0: off, the default; R >= 1: relax "
                          "the cut's R-neighbourhood first); each runs the same cases, ratios "
                          "against the first value are printed")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for W in a.W:
             for c in a.c:
                 for R in a.local_first:
                     r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R)
+                    ev_rows = per_event_rows(r)
+                    del r["_records"], r["_warm"]
                     rows.append(r)
+                    if a.per_event:
+                        new = len(rows) == 1
+                        with open(a.per_event, "w" if new else "a", newline="") as f:
+                            w = csv.DictWriter(f, fieldnames=list(ev_rows[0]) if ev_rows
+                                               else ["W"])
+                            if new:
+                                w.writeheader()
+                            w.writerows(ev_rows)
+                    if a.by_z:
+                        print("\n".join(by_z_table(ev_rows)), flush=True)
                     print(f"W={W} c={c:g} local_first={R}: {r['events']} events, "
                           f"{r['relaxations']} relaxations, {r['wall_s']:.1f} s end to end, "
                           f"{r['cpu_s']:.1f} s CPU ({r['stop']})", flush=True)
