@@ -31,6 +31,7 @@ ROUNDING_FLOOR_REL = 1e-10
 LABELS = {
     "sigma_xy": r"$\sigma_{xy}$ [$\mu/\ell_0$]",
     "abs_sigma_xy": r"$|\sigma_{xy}|$ [$\mu/\ell_0$]",
+    "sigma_mode": r"$s = A_0^{-1}\,\mathrm{d}H/\mathrm{d}\epsilon$ [$\mu/\ell_0$]",
     "K": r"$K = \mathrm{d}\sigma_{xy}/\mathrm{d}\gamma$ [$\mu/\ell_0$]",
     "bend_fraction": r"$H_\mathrm{bend}/H$",
     "nonaffinity": r"$\Gamma$",
@@ -201,8 +202,7 @@ def plot_runs(runs: list[tuple[str, np.ndarray]], out_dir, *, z_c: float | None 
     plt = _plt()
     os.makedirs(out_dir, exist_ok=True)
     files = []
-    ylab = LABELS["sigma_xy"] if stress == "sigma_xy" else \
-        r"$s = A_0^{-1}\,\mathrm{d}H/\mathrm{d}\epsilon$ [$\mu/\ell_0$]"
+    ylab = LABELS["sigma_xy"] if stress == "sigma_xy" else LABELS["sigma_mode"]
     collapse_kw = dict(color="0.4", ls=":", lw=1.2)
     top = _top([spanning(ev)[stress] for _, ev in runs])
 

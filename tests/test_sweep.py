@@ -453,6 +453,30 @@ def test_summary_files_match_binning_and_plot(reference, tmp_path):
     assert files and all(os.path.getsize(f) > 10_000 for f in files)
 
 
+def test_sweep_under_another_mode_reduces_the_mode_stress(tmp_path):
+    # under bulk dilation sigma_xy is ~0 (no applied shear): the summary averages sigma_mode, the
+    # stress conjugate to the mode's strain, and it is the mean of the runs' own column
+    spec = dict(seed=5, n_seeds=2, grid=dict(W=8, z0=4.0, gamma=0.03, kappa=1e-3, c=0.0),
+                options=dict(z_min=3.4, mode="bulk"))
+    out = tmp_path / "bulk"
+    rep = run_sweep(spec, out, workers=1, verbose=False)
+    assert rep.ok
+    s = reduce_sweep(out, bins=6)
+    assert "sigma_mode" in s["quantities"] and "sigma_xy" not in s["quantities"]
+    evs = [r["events"] for r in tables(out).values()]
+    b = bin_realizations(evs, s["edges"], quantities=("sigma_mode", "sigma_xy"))
+    np.testing.assert_array_equal(s["sigma_mode"]["mean"][0], b["sigma_mode"]["mean"])
+    ok = np.isfinite(b["sigma_mode"]["mean"])
+    assert ok.any() and np.all(b["sigma_mode"]["mean"][ok] > 0)  # dilated: under tension
+    # sigma_xy is only the disorder's residual shear stress here (random sign per network)
+    assert np.all(np.abs(b["sigma_xy"]["mean"][ok]) < 0.2 * b["sigma_mode"]["mean"][ok])
+    assert plot_summary(out, tmp_path / "figs")
+    # a shear sweep keeps sigma_xy
+    assert "sigma_xy" in reduce_sweep(
+        run_sweep(dict(spec, options=dict(z_min=3.4)), tmp_path / "shear",
+                  workers=1, verbose=False).out, bins=6)["quantities"]
+
+
 def test_cli_parser():
     import argparse
 

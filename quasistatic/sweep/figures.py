@@ -31,7 +31,7 @@ def plot_summary(out, fig_dir=None) -> list[str]:
     varying = [k for k in keys if len(np.unique(grid[k])) > 1] or keys[:1]
     fixed = {k: grid[k][0].item() for k in keys if k not in varying}
     sym = {"kappa": r"\kappa", "gamma": r"\gamma", "z0": "z_0", "alpha0": r"\alpha_0"}
-    log_q = {q for q in qs if q in ("sigma_xy", "nonaffinity")}
+    log_q = {q for q in qs if q in ("sigma_xy", "sigma_mode", "nonaffinity")}
     fig, axs = plt.subplots(len(qs), 1, figsize=(6, 2.7 * len(qs) + 1.2), sharex=True,
                             squeeze=False, layout="constrained")
     x = s["centers"]

@@ -73,11 +73,25 @@ def _binnable(table, axis):
     return r[~collapse_mask(r)] if axis == "z" else r
 
 
+def sweep_quantities(sw, runs) -> tuple:
+    """The record columns a sweep's summary averages: the protocol's, except that a
+    ``sever`` sweep with any run under another deformation mode than simple shear (``mode``
+    in its grid or options) averages ``sigma_mode`` -- the stress conjugate to that mode's
+    strain, which is ``sigma_xy`` in shear -- in place of ``sigma_xy``, which is ~0 under
+    bulk dilation and not the stress of the experiment under pure or uniaxial strain."""
+    qs = tuple(sw.info.quantities)
+    modes = {str(r.params.get("mode", "shear")) for r in runs}
+    if sw.protocol == "sever" and modes - {"shear"} and "sigma_xy" in qs:
+        qs = tuple("sigma_mode" if q == "sigma_xy" else q for q in qs)
+    return qs
+
+
 def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
     """Bin every finished run of the sweep in ``out`` and write ``summary.h5``/``.csv``.
 
     Bins: ``edges``, else ``bins`` equal bins (else the sweep's ``[reduce]`` table, else
-    40 bins) between the smallest and largest ``z`` of the relaxed records.  Runs not
+    40 bins) between the smallest and largest ``z`` of the relaxed records; the columns
+    averaged are :func:`sweep_quantities`.  Runs not
     finished (failed, pending) are left out; ``n_realizations`` per grid point says how
     many went in, ``n_collapsed`` how many of them ended in a collapse (nothing left that
     spans the box; its record is left out of z bins and of the z range).  Returns the
@@ -90,7 +104,7 @@ def reduce_sweep(out, *, edges=None, bins: int | None = None) -> dict:
 
     sw, runs = read_manifest(out)
     info = sw.info
-    axis, quantities = info.axis, info.quantities
+    axis, quantities = info.axis, sweep_quantities(sw, runs)
     points = sw.points()
     read = info.read_events or (lambda path: read_run(path)["events"])
     tables: list[list[np.ndarray]] = [[] for _ in points]
