@@ -177,6 +177,26 @@ def test_feedback_shift_smoke(tmp_path):
                             "--out", str(pf)])
 
 
+def test_feedback_shift_stopped_by_a_signal_logs_its_time_and_exits_128_plus_signal(
+        tmp_path, monkeypatch, capsys):
+    import signal
+
+    import feedback_shift
+    from quasistatic.sweep import SweepInterrupted
+    from quasistatic.sweep.execute import SweepReport
+
+    def stopped(spec, out, **kw):
+        raise SweepInterrupted(signal.SIGTERM, SweepReport(out=str(out), runs=["a", "b"],
+                                                            executed=["a"], pending=["b"]))
+
+    monkeypatch.setattr(feedback_shift, "run_sweep", stopped)
+    assert feedback_shift.main(["--smoke", "--out", str(tmp_path)]) == 128 + signal.SIGTERM
+    assert "stopped by SIGTERM" in capsys.readouterr().err
+    rows = list(csv.DictReader(open(tmp_path / "feedback_shift_timings.csv")))
+    assert len(rows) == 1 and rows[0]["executor"] == "local (stopped by SIGTERM)"
+    assert rows[0]["n_runs"] == "2" and rows[0]["executed"] == "1"
+
+
 def test_feedback_shift_pairing_removes_the_shared_scatter():
     """Synthetic z*: realization r has a network offset a_r shared by every c; the paired
     shift recovers the true shift with the scatter of the noise only, the unpaired one

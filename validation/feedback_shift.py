@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from quasistatic.io import read_run
-from quasistatic.sweep import load_sweep, run_status, run_sweep
+from quasistatic.sweep import SweepInterrupted, load_sweep, run_status, run_sweep
 from quasistatic.transition import first_crossing, mean_sem, peak_location, stress_drop
 
 SEED = 20261215
@@ -155,16 +155,27 @@ def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=Non
             return
         for spec in specs:
             t0, c0 = time.perf_counter(), _children_cpu()
-            rep = run_sweep(spec, block_dir(runs, spec), workers=workers)
-            if not rep.executed and not rep.failed:
-                continue  # nothing run: no timing
-            # the spawned workers are joined when run_sweep returns: their CPU is counted
-            w.writerow([time.strftime("%Y-%m-%dT%H:%M:%S"),
-                        os.path.basename(block_dir(runs, spec)), len(rep.runs),
-                        len(rep.executed), len(rep.failed),
-                        f"{time.perf_counter() - t0:.1f}", f"{_children_cpu() - c0:.1f}",
-                        workers or os.cpu_count(), "local"])
-            fh.flush()
+            executor = "local"
+            try:
+                rep = run_sweep(spec, block_dir(runs, spec), workers=workers)
+            except SweepInterrupted as exc:
+                # the time spent so far is part of the study's cost: logged, then passed on
+                rep, executor = exc.report, f"local (stopped by {exc.signal})"
+                if rep is None:
+                    raise
+                interrupted = exc
+            else:
+                interrupted = None
+            if rep.executed or rep.failed or interrupted is not None:
+                # the spawned workers are joined when run_sweep returns: their CPU is counted
+                w.writerow([time.strftime("%Y-%m-%dT%H:%M:%S"),
+                            os.path.basename(block_dir(runs, spec)), len(rep.runs),
+                            len(rep.executed), len(rep.failed),
+                            f"{time.perf_counter() - t0:.1f}", f"{_children_cpu() - c0:.1f}",
+                            workers or os.cpu_count(), executor])
+                fh.flush()
+            if interrupted is not None:
+                raise interrupted
 
 
 def finished_runs(runs, W=None):
@@ -482,8 +493,15 @@ def main(argv=None) -> int:
     else:
         specs = plan(a)
     if not a.reduce_only:
-        run_blocks(specs, runs, workers=a.workers, dask=a.dask, scheduler=a.scheduler,
-                   out=a.out)
+        try:
+            run_blocks(specs, runs, workers=a.workers, dask=a.dask, scheduler=a.scheduler,
+                       out=a.out)
+        except SweepInterrupted as exc:
+            print(f"feedback_shift: stopped by {exc.signal}; the runs in progress saved at "
+                  f"their last event.  Continue with the same command (finished runs are "
+                  f"not repeated, stopped ones resume); --reduce-only reduces what is "
+                  f"finished.", file=sys.stderr)
+            return 128 + exc.signum
     rows = collect(runs)
     for p in a.prior:
         rows = merge_rows(rows, read_realizations_csv(p))
