@@ -107,7 +107,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                 cg_tol_acc=None, lam_jump=None, sticky_psd=None, acc_counts=None, reuse_ratio=None,
                 lam_floor_tau=None, exact_retry=None, shift_tries=None, policy="default",
                 maxstep=0.3, max_reject=12, shrink_min=0.05, accel=True, form="residual",
-                backtrack=0,
+                backtrack=0, grad_dE=False,
                 callback=None, verbose=False, curvature_tol=1e-10):
     """Run LM + geodesic acceleration from ``x`` until ``max|f| < ftol``; see module doc.
 
@@ -117,6 +117,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
     step's curve ``x + t p + t^2 a / 2`` (energy evaluations only) before a new damped
     solve; 0 (default) rejects at once.  Measured (docs/performance.md, session 4): 23 %
     fewer steps on a full W = 32 c = -50 run, 8 % more on the first 150 events at W = 64.
+    ``grad_dE``: see :func:`quasistatic.solvers.newton.newton`.
 
     Returns ``x, E, g, info`` with info = dict(reason in {'ftol', 'maxiter', 'stalled',
     'nonfinite'}).  ``counts`` (nit, cg, setups, nfev, reject, geo) and ``timer`` are
@@ -340,6 +341,14 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
                 elif dE <= E_noise(E) and np.all(np.isfinite(gt)) and \
                         np.linalg.norm(gt[free]) < np.linalg.norm(g[free]):
                     accepted = True  # below energy resolution: judge by the gradient
+                elif grad_dE and dE <= E_noise(E) and np.all(np.isfinite(gt)):
+                    # below the energy's resolution the change is taken from the forces
+                    # (trapezoid along the step; the approximate Wolfe idea of Hager and
+                    # Zhang): an accurate decrease that the energy cannot resolve
+                    dEg = 0.5 * float((g[dofs] + gt[dofs]) @ (xt[dofs] - x[dofs]))
+                    if dEg < 0.0:
+                        accepted, dE = True, dEg
+                        counts["grad_dE"] = counts.get("grad_dE", 0) + 1
             t_bt = 1.0
             for _ in range(backtrack if not accepted and dE > E_noise(E) else 0):
                 # the step overshot along the curve x + t p + t^2 a / 2: shorten it

@@ -155,7 +155,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
            callback=None, check_minimum=True, maxstep=0.3, curvature_tol=1e-10,
            eta_max=0.5, cg_maxiter=None, fire_fallback=True, stall_steps=10,
            fire_steps=5000, max_fallbacks=5, delta0=np.inf, verbose=False, refactor="auto", n_chord=3,
-           step="geodesic", geo_options=None, factor_backend=None, _E0g0=None):
+           step="geodesic", geo_options=None, factor_backend=None, grad_dE=False, _E0g0=None):
     """Trust-region Newton-PCG minimisation of ``model`` from ``x0`` (see module doc).
 
     Parameters
@@ -171,6 +171,11 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
         'factor', 2000 otherwise)
     fire_fallback, stall_steps, fire_steps, max_fallbacks : FIRE 2.0 fallback controls
     factor_backend : 'ldl' | 'qdldl' | 'superlu' | None (the default backend) for 'factor'
+    grad_dE : when a step's energy change is below the energy's resolution (``1e-13 |E|``)
+        and |g| did not fall, accept it if the change taken from the forces,
+        ``(g(x) + g(x + s)) . s / 2``, is negative (both phases; the approximate Wolfe idea
+        of Hager & Zhang, SIAM J. Optim. 16, 170 (2005)).  Off by default; ``relax`` uses it
+        to rescue a stalled relaxation.
     """
     t_start = time.perf_counter()
     T = _Timer()
@@ -254,7 +259,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
                                        maxstep=maxstep, verbose=verbose,
                                        callback=(None if callback is None else
                                                  lambda d: callback(RelaxResult(**d))),
-                                       **(geo_options or {}))
+                                       **{"grad_dE": grad_dE, **(geo_options or {})})
         fm = fmax_of(g)
         counts["lm_nit"] = counts["nit"]
         need_setup = True
@@ -429,6 +434,10 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
             rho = 1.0  # below energy resolution: judge by the gradient
             accepted = gt is not None and bool(np.all(np.isfinite(gt))) and (
                 np.linalg.norm(gt[free]) < np.linalg.norm(g[free]) or dE < -noise)
+            if not accepted and grad_dE and gt is not None and bool(np.all(np.isfinite(gt))) \
+                    and dE <= noise:
+                # the energy change from the forces (trapezoid), as in the LM phase
+                accepted = 0.5 * float((g[dofs] + gt[dofs]) @ (xt[dofs] - x[dofs])) < 0.0
         if not accepted:
             counts["reject"] += 1
             # backtrack along the (descent) step rather than solving again

@@ -110,6 +110,10 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
         lower it by decades to the model's kappa (requires a dataclass model).
     **options : passed to :func:`quasistatic.solvers.newton.newton` or
         :func:`quasistatic.solvers.fire.fire` (e.g. ``maxstep``, ``curvature_tol``).
+        ``rescue`` (Newton, default True): a relaxation that stalls (status STALLED) is
+        continued from where it stopped with ``grad_dE=True`` (energy changes below the
+        energy's resolution judged from the forces); kept when it ends better, and then
+        ``method_used`` ends in ``+rescue``.
 
     Returns
     -------
@@ -121,9 +125,39 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
                       check_minimum, kappa_continuation, options)
 
 
+def _rescue(model, res, ftol, kind, maxiter, callback, check_minimum, options):
+    """A stalled relaxation, continued from where it stopped with energy changes below the
+    energy's resolution taken from the forces (``grad_dE``, :mod:`.geodesic`).
+
+    Measured (docs/performance.md, session 6): on large, stressed networks (W = 64,
+    E ~ 1.4 at gamma = 0.2) the term-wise energy change of a step that removes a force of
+    ~1e-9 is ~1e-13, at the resolution ``1e-13 |E|`` of the acceptance test, and a step
+    that also moves a soft mode raises |g|: every step is rejected and the solver stalls
+    at max |f| ~ 1e-8 -- 1e-6.  Kept only when it ends better (converged, or a smaller max
+    |f|); relaxations that converge without it are not touched (their path is the same).
+    """
+    opts = {k: v for k, v in options.items() if k not in ("step", "_E0g0")}
+    r = newton(model, res.x, ftol=ftol, maxiter=maxiter, preconditioner=kind,
+               state=res.get("state"), callback=callback, check_minimum=check_minimum,
+               grad_dE=True, **opts)
+    if not (r.success or r.fmax < res.fmax):
+        res["rescue"] = "tried"
+        return res
+    for k in _SUM:
+        r[k] = r[k] + res[k]
+    r["time"] = {k: r.time.get(k, 0.0) + res.time.get(k, 0.0)
+                 for k in set(r.time) | set(res.time)}
+    r["method_used"] = f"{res.method_used}+rescue"
+    r["rescue"] = "kept"
+    if "continuation_stages" in res:
+        r["continuation_stages"] = res["continuation_stages"]
+    return r
+
+
 def _relax(model, x0, ftol, method, preconditioner, maxiter, state, callback, check_minimum,
            kappa_continuation, options):
     t0 = time.perf_counter()
+    rescue = options.pop("rescue", True)
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (model.n_dof,):
         raise ValueError(f"x0 must have shape ({model.n_dof},), got {x0.shape}")
@@ -162,6 +196,9 @@ def _relax(model, x0, ftol, method, preconditioner, maxiter, state, callback, ch
         res = newton(model, x0, ftol=ftol, maxiter=maxiter, preconditioner=kind,
                      state=state, callback=callback, check_minimum=check_minimum,
                      _E0g0=(E0, g0), **options)
+    if (rescue and res.status == Status.STALLED and not options.get("grad_dE")
+            and np.all(np.isfinite(res.x))):
+        res = _rescue(model, res, ftol, kind, maxiter, callback, check_minimum, options)
     res["nfev"] += 1
     res["time"]["total"] = time.perf_counter() - t0
     return res
