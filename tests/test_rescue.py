@@ -1,10 +1,12 @@
 """A stalled relaxation is continued with energy changes taken from the forces (``grad_dE``).
 
-The case that needs it (docs/performance.md, session 6): a W = 64 cold start at gamma = 0.2
+The cases that need it (docs/performance.md, session 6): a W = 64 cold start at gamma = 0.2
 (E ~ 1.4) stalled at max |f| = 5.6e-7 because every step's energy change was below the
-acceptance test's resolution 1e-13 |E|; it is the slow test below.  The fast tests check the
-mechanics: the rescue runs only after a stall, is kept only when it ends better, and the
-trapezoid acceptance lands on the same minimum.
+acceptance test's resolution 1e-13 |E| (the slow test below), and W = 64 events reported as
+saddles: a node that buckles into a quartic well 7e-15 deep.  The fast tests check the
+mechanics (the rescue runs only after a stall or a saddle, is kept only when it ends
+better, lands on the same minimum) and a buckling ring whose energy is offset so that its
+gain is below the resolution.
 """
 import importlib
 
@@ -92,6 +94,28 @@ def test_rescue_runs_after_a_stall_only_and_is_kept_when_better(scene, monkeypat
     monkeypatch.setattr(relax_mod, "newton", real)
     r = relax(m, x1)
     assert r.success and not r.method_used.endswith("+rescue") and "rescue" not in r
+
+
+@pytest.mark.parametrize("compression, kappa, status", [
+    (1.0001, 1e-8, Status.STALLED),     # the slide after the escape is unresolved
+    (1.000001, 1e-12, Status.SADDLE)])  # the escape itself is unresolved
+def test_buckling_below_the_energy_resolution_is_found(compression, kappa, status):
+    # a compressed straight ring is a saddle (it buckles); with the energy offset by C the
+    # energy test cannot resolve the gain, which the force-based test still sees
+    from test_solvers import _ring
+
+    m, x = _ring(n=8, compression=compression, kappa=kappa)
+    ref = relax(m, x)
+    assert ref.success and np.ptp(ref.x[1::2]) > 1e-3  # buckled
+    C = 1e3
+    r = relax(Offset(m, C), x, rescue=False)
+    assert r.status == status and not r.success
+    r = relax(Offset(m, C), x)
+    assert r.success and r.method_used.endswith("+rescue")
+    assert np.ptp(r.x[1::2]) == pytest.approx(np.ptp(ref.x[1::2]), rel=0.1)
+    # the energy without the offset: the buckled minimum's, far below the straight ring's
+    assert m.energy(r.x) < 0.1 * m.energy(x)
+    assert m.energy(r.x) == pytest.approx(ref.energy, rel=0.3, abs=1e-15)
 
 
 @pytest.mark.slow

@@ -314,7 +314,7 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
                 break
             # not a minimum: follow the negative-curvature direction
             w = chk["direction"]
-            ok, x, E, g = _negcurv_step(model, x, E, g, w, maxstep, counts, T)
+            ok, x, E, g = _negcurv_step(model, x, E, g, w, maxstep, counts, T, grad_dE=grad_dE)
             if not ok:
                 status = Status.SADDLE
                 break
@@ -532,8 +532,13 @@ def newton(model, x0, *, ftol=1e-10, maxiter=1000, preconditioner="factor", stat
     return res
 
 
-def _negcurv_step(model, x, E, g, w, maxstep, counts, T):
-    """Line search along a negative-curvature direction ``w`` (full vector)."""
+def _negcurv_step(model, x, E, g, w, maxstep, counts, T, grad_dE=False):
+    """Line search along a negative-curvature direction ``w`` (full vector).
+
+    With ``grad_dE``, a step whose energy change is below the resolution is accepted when
+    the change taken from the forces (trapezoid) is negative: a node that buckles sideways
+    in a quartic well (measured: curvature -1.7e-7, the well's bottom 4e-4 l0 away and
+    7e-15 deep at E = 1.5) lowers the energy by less than ``1e-13 |E|``."""
     free = np.asarray(model.free, bool)
     w = np.where(free, w, 0.0)
     disp = np.sqrt(w[0::2] ** 2 + w[1::2] ** 2).max()
@@ -552,5 +557,10 @@ def _negcurv_step(model, x, E, g, w, maxstep, counts, T):
             Et, gt = model.energy_gradient(xt)
             counts["nfev"] += 1
             return True, xt, Et, gt
+        if grad_dE and np.isfinite(dE) and dE <= noise:
+            Et, gt = model.energy_gradient(xt)
+            counts["nfev"] += 1
+            if np.all(np.isfinite(gt)) and 0.5 * float((g + gt) @ (xt - x)) < 0.0:
+                return True, xt, Et, gt
         alpha *= 0.5
     return False, x, E, g

@@ -110,8 +110,8 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
         lower it by decades to the model's kappa (requires a dataclass model).
     **options : passed to :func:`quasistatic.solvers.newton.newton` or
         :func:`quasistatic.solvers.fire.fire` (e.g. ``maxstep``, ``curvature_tol``).
-        ``rescue`` (Newton, default True): a relaxation that stalls (status STALLED) is
-        continued from where it stopped with ``grad_dE=True`` (energy changes below the
+        ``rescue`` (Newton, default True): a relaxation that stalls or ends at a saddle
+        (status STALLED or SADDLE) is continued from where it stopped with ``grad_dE=True`` (energy changes below the
         energy's resolution judged from the forces); kept when it ends better, and then
         ``method_used`` ends in ``+rescue``.
 
@@ -126,8 +126,9 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
 
 
 def _rescue(model, res, ftol, kind, maxiter, callback, check_minimum, options):
-    """A stalled relaxation, continued from where it stopped with energy changes below the
-    energy's resolution taken from the forces (``grad_dE``, :mod:`.geodesic`).
+    """A stalled relaxation (or one at a saddle), continued from where it stopped with
+    energy changes below the energy's resolution taken from the forces (``grad_dE``,
+    :mod:`.geodesic`; also in the negative-curvature line search of :mod:`.newton`).
 
     Measured (docs/performance.md, session 6): on large, stressed networks (W = 64,
     E ~ 1.4 at gamma = 0.2) the term-wise energy change of a step that removes a force of
@@ -196,7 +197,7 @@ def _relax(model, x0, ftol, method, preconditioner, maxiter, state, callback, ch
         res = newton(model, x0, ftol=ftol, maxiter=maxiter, preconditioner=kind,
                      state=state, callback=callback, check_minimum=check_minimum,
                      _E0g0=(E0, g0), **options)
-    if (rescue and res.status == Status.STALLED and not options.get("grad_dE")
+    if (rescue and res.status in (Status.STALLED, Status.SADDLE) and not options.get("grad_dE")
             and np.all(np.isfinite(res.x))):
         res = _rescue(model, res, ftol, kind, maxiter, callback, check_minimum, options)
     res["nfev"] += 1
