@@ -111,9 +111,10 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
     **options : passed to :func:`quasistatic.solvers.newton.newton` or
         :func:`quasistatic.solvers.fire.fire` (e.g. ``maxstep``, ``curvature_tol``).
         ``rescue`` (Newton, default True): a relaxation that stalls or ends at a saddle
-        (status STALLED or SADDLE) is continued from where it stopped with ``grad_dE=True`` (energy changes below the
-        energy's resolution judged from the forces); kept when it ends better, and then
-        ``method_used`` ends in ``+rescue``.
+        (status STALLED or SADDLE) is continued once from where it stopped, with its own
+        ``maxiter``, with ``grad_dE=True`` (energy changes below the energy's resolution
+        judged from the forces); kept when it ends better (``res.rescue`` is ``'kept'``
+        or ``'tried'``), and then ``method_used`` ends in ``+rescue``.
 
     Returns
     -------
