@@ -467,6 +467,13 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
 SIGNAL_REPEAT_WINDOW = 1.0
 
 
+#: a stop request (SIGINT/SIGTERM) that reached this process before a run installed its
+#: handlers -- a sweep's worker records it here (``quasistatic.sweep.execute``) -- so that a
+#: run started in that window still stops (saved after its initial relaxation, or at once
+#: when resumed) instead of running on
+PENDING_STOP = {"signum": None, "t": 0.0}
+
+
 @contextmanager
 def _graceful_signals(enabled: bool):
     """While the run goes on, SIGINT and SIGTERM only set a flag (``box['signum']``); the
@@ -480,15 +487,20 @@ def _graceful_signals(enabled: bool):
         return
     sigs = [signal.SIGINT, signal.SIGTERM]
     old = {s: signal.getsignal(s) for s in sigs}
+    if PENDING_STOP["signum"] is not None:
+        box.update(PENDING_STOP)
+        os.write(2, (f"\nquasistatic: {signal.Signals(box['signum']).name} was received "
+                     f"before the run started: saving after its initial relaxation\n").encode())
 
     def handler(signum, frame):
         if box["signum"] is not None:  # the second one: stop now
             if time.monotonic() - box["t"] < SIGNAL_REPEAT_WINDOW:
                 return
             prev = old[signum]
-            # an ignored signal (a sweep's worker between runs) still stops at once here
-            signal.signal(signum,
-                          prev if prev not in (None, signal.SIG_IGN) else signal.SIG_DFL)
+            # an ignored or only recorded signal (a sweep's worker between runs) still
+            # stops at once here
+            quiet = prev in (None, signal.SIG_IGN) or getattr(prev, "records_only", False)
+            signal.signal(signum, signal.SIG_DFL if quiet else prev)
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt
             signal.raise_signal(signum)

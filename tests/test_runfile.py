@@ -271,6 +271,41 @@ def test_signal_saves_rows_and_says_how_to_continue(tmp_path, reference, sig, co
     assert same_run(reference, run) == []
 
 
+def test_a_stop_recorded_before_the_run_started_stops_it(tmp_path, monkeypatch):
+    # a sweep worker that got SIGTERM between starting a run and the run's own handlers
+    # (the window in which its signals are only recorded) must not let that run go on
+    import quasistatic.sweep.execute as ex
+    from quasistatic import severing
+    from quasistatic.severing import RunInterrupted, sever
+
+    monkeypatch.setattr(severing, "PENDING_STOP", {"signum": None, "t": 0.0})
+    monkeypatch.setattr(ex, "_STOP", False)
+    ex._worker_signal(signal.SIGTERM, None)  # as the worker's handler is called
+    assert severing.PENDING_STOP["signum"] == signal.SIGTERM and ex._STOP
+    run = tmp_path / "run.h5"
+    with pytest.raises(RunInterrupted) as e:
+        sever(W=8, z0=4.0, z_min=3.5, seed=1, out=str(run), progress=False)
+    assert e.value.event == 0  # saved after the initial relaxation
+    stored = read_run(run)
+    assert stored["status"].startswith("interrupted: SIGTERM") and len(stored["events"]) == 1
+    # and the worker starts no further run
+    assert ex._execute(severing_protocol(), dict(W=8, z0=4.0, z_min=3.5, seed=2),
+                       str(tmp_path / "next.h5"))["outcome"] == "cancelled"
+    assert not (tmp_path / "next.h5").exists()
+    # the resumed run is the uninterrupted one
+    monkeypatch.setattr(severing, "PENDING_STOP", {"signum": None, "t": 0.0})
+    full = sever(W=8, z0=4.0, z_min=3.5, seed=1, out=str(tmp_path / "full.h5"), progress=False)
+    res = sever(out=str(run), resume=True, progress=False)
+    assert len(res.records) == len(full.records)
+    assert np.array_equal(res.records["severed"], full.records["severed"])
+
+
+def severing_protocol():
+    from quasistatic.sweep.protocols import run_sever
+
+    return run_sever
+
+
 def test_run_interrupted_pickles_for_sweep_workers():
     import pickle
 

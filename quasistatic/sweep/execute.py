@@ -196,12 +196,28 @@ def _iter_local(tasks, workers):
             raise SweepInterrupted(stop["signum"], None)
 
 
+def _worker_signal(signum, frame):
+    """A pool worker's handler outside a severing run: the request is recorded, not acted
+    on (the parent decides, and a signal to an idle worker would otherwise kill it and break
+    the pool).  The worker starts no further run, and a severing run that began before its
+    own handlers were installed stops after its first event
+    (:data:`quasistatic.severing.PENDING_STOP`)."""
+    global _STOP
+    from .. import severing
+
+    _STOP = True
+    if severing.PENDING_STOP["signum"] is None:
+        severing.PENDING_STOP.update(signum=int(signum), t=time.monotonic())
+
+
+_worker_signal.records_only = True
+
+
 def _worker_init():
-    """A pool worker ignores SIGINT/SIGTERM between runs (the parent decides, and a signal
-    to an idle worker would otherwise kill it and break the pool); a severing run installs
-    its own handlers while it runs."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    """A pool worker records SIGINT/SIGTERM between runs (:func:`_worker_signal`); a severing
+    run installs its own handlers while it runs."""
+    signal.signal(signal.SIGINT, _worker_signal)
+    signal.signal(signal.SIGTERM, _worker_signal)
 
 
 @contextmanager
