@@ -242,8 +242,9 @@ def main(argv=None):
                 continue
             nc = sum(collapse_point(t) is not None for t in tabs)
             lab = rf"$\gamma = {g:g}$ ({runs_label(len(tabs), nc)})"
+            # one colour per strain in every column and figure (the legend is shared)
             line = band(ax_col[0], *binned(tabs, "z", zedges, "sigma_xy"), log=True, top=top,
-                        label=lab)
+                        label=lab, color=f"C{list(gammas).index(g) % 10}")
             band(ax_col[1], *binned(tabs, "z", zedges, second), log=log2,
                  color=line.get_color())
             for a_ in ax_col:
