@@ -469,8 +469,8 @@ SIGNAL_REPEAT_WINDOW = 1.0
 
 #: a stop request (SIGINT/SIGTERM) that reached this process before a run installed its
 #: handlers -- a sweep's worker records it here (``quasistatic.sweep.execute``) -- so that a
-#: run started in that window still stops (saved after its initial relaxation, or at once
-#: when resumed) instead of running on
+#: run started in that window still stops (saved after its initial relaxation, or after the
+#: first event of a resumed run) instead of running on
 PENDING_STOP = {"signum": None, "t": 0.0}
 
 
@@ -490,7 +490,7 @@ def _graceful_signals(enabled: bool):
     if PENDING_STOP["signum"] is not None:
         box.update(PENDING_STOP)
         os.write(2, (f"\nquasistatic: {signal.Signals(box['signum']).name} was received "
-                     f"before the run started: saving after its initial relaxation\n").encode())
+                     f"before the run started: saving at its first chance\n").encode())
 
     def handler(signum, frame):
         if box["signum"] is not None:  # the second one: stop now

@@ -200,8 +200,8 @@ def _worker_signal(signum, frame):
     """A pool worker's handler outside a severing run: the request is recorded, not acted
     on (the parent decides, and a signal to an idle worker would otherwise kill it and break
     the pool).  The worker starts no further run, and a severing run that began before its
-    own handlers were installed stops after its first event
-    (:data:`quasistatic.severing.PENDING_STOP`)."""
+    own handlers were installed saves after its initial relaxation (a resumed one after its
+    first event) and stops (:data:`quasistatic.severing.PENDING_STOP`)."""
     global _STOP
     from .. import severing
 
