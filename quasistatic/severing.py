@@ -28,11 +28,11 @@ import signal
 import sys
 import threading
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import signals as _signals
 from .network import Network, check_params, check_real, check_seed, make_network
 from .records import MECHANICS, RECORD_DTYPE, RECORD_FIELDS, records_to_array  # noqa: F401
 from .stress import observables
@@ -462,9 +462,9 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     return wanted
 
 
-#: a second signal within this time [s] of the first is the same request delivered twice
-#: (a batch system signals every process of a job, and a sweep's parent forwards it too)
-SIGNAL_REPEAT_WINDOW = 1.0
+#: a second signal within this time [s] of the first is the same request (see
+#: :mod:`quasistatic.signals`)
+SIGNAL_REPEAT_WINDOW = _signals.SIGNAL_REPEAT_WINDOW
 
 
 #: a stop request (SIGINT/SIGTERM) that reached this process before a run installed its
@@ -474,50 +474,26 @@ SIGNAL_REPEAT_WINDOW = 1.0
 PENDING_STOP = {"signum": None, "t": 0.0}
 
 
-@contextmanager
 def _graceful_signals(enabled: bool):
     """While the run goes on, SIGINT and SIGTERM only set a flag (``box['signum']``); the
     driver finishes the current event, saves and raises :class:`RunInterrupted`.  A second
     signal, at least :data:`SIGNAL_REPEAT_WINDOW` after the first, acts at once
-    (KeyboardInterrupt, or the default SIGTERM action).  Only in the main thread (Python
-    delivers signals there); the old handlers are restored after."""
+    (KeyboardInterrupt, or the default SIGTERM action); :func:`quasistatic.signals.
+    two_stage_signals`."""
     box = {"signum": None, "t": 0.0}
-    if not enabled or threading.current_thread() is not threading.main_thread():
-        yield box
-        return
-    sigs = [signal.SIGINT, signal.SIGTERM]
-    old = {s: signal.getsignal(s) for s in sigs}
-    if PENDING_STOP["signum"] is not None:
+    if (enabled and PENDING_STOP["signum"] is not None
+            and threading.current_thread() is threading.main_thread()):
         box.update(PENDING_STOP)
         os.write(2, (f"\nquasistatic: {signal.Signals(box['signum']).name} was received "
                      f"before the run started: saving at its first chance\n").encode())
 
-    def handler(signum, frame):
-        if box["signum"] is not None:  # the second one: stop now
-            if time.monotonic() - box["t"] < SIGNAL_REPEAT_WINDOW:
-                return
-            prev = old[signum]
-            # an ignored or only recorded signal (a sweep's worker between runs) still
-            # stops at once here
-            quiet = prev in (None, signal.SIG_IGN) or getattr(prev, "records_only", False)
-            signal.signal(signum, signal.SIG_DFL if quiet else prev)
-            if signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            signal.raise_signal(signum)
-            return
-        box["signum"], box["t"] = signum, time.monotonic()
+    def on_first(signum):
         # os.write, not print: a handler may run in the middle of another write to stderr
         os.write(2, (f"\nquasistatic: {signal.Signals(signum).name} received: finishing "
                      f"the current event and saving (send it again to stop at once)\n"
                      ).encode())
 
-    for s in sigs:
-        signal.signal(s, handler)
-    try:
-        yield box
-    finally:
-        for s in sigs:
-            signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
+    return _signals.two_stage_signals(enabled, on_first=on_first, box=box)
 
 
 def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,

@@ -8,7 +8,6 @@ import math
 import os
 import re
 import signal
-import threading
 import time
 import traceback
 from concurrent.futures import CancelledError
@@ -220,7 +219,6 @@ def _worker_init():
     signal.signal(signal.SIGTERM, _worker_signal)
 
 
-@contextmanager
 def _stop_on_signals(ex, futs):
     """In the main thread, while a local pool runs: the first SIGINT/SIGTERM cancels the
     runs not started and is passed on to the workers, whose runs then finish their event
@@ -228,30 +226,13 @@ def _stop_on_signals(ex, futs):
     repeat within a second for the same signal); the sweep ends when they have.  A second
     signal stops at once (the workers are killed; every run file is as at its last
     checkpoint, written atomically).  Without this a SIGTERM to the parent alone would kill
-    it and leave its workers running."""
-    box = {"signum": None, "t": 0.0}
-    if threading.current_thread() is not threading.main_thread():
-        yield box
-        return
-    sigs = (signal.SIGINT, signal.SIGTERM)
-    old = {s: signal.getsignal(s) for s in sigs}
+    it and leave its workers running.  :func:`quasistatic.signals.two_stage_signals`."""
+    from ..signals import two_stage_signals
 
     def workers():
         return [p.pid for p in list((getattr(ex, "_processes", None) or {}).values())]
 
-    def handler(signum, frame):
-        if box["signum"] is not None:
-            if time.monotonic() - box["t"] < 1.0:
-                return  # the same request twice (signalled to the process group too)
-            for s in sigs:
-                signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
-            for pid in workers():  # their files stay as at the last checkpoint
-                _kill(pid, signal.SIGKILL)
-            if signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            signal.raise_signal(signum)
-            return
-        box["signum"], box["t"] = signum, time.monotonic()
+    def on_first(signum):
         os.write(2, (f"\nquasistatic sweep: {signal.Signals(signum).name} received: no new "
                      f"runs; the runs in progress finish their event and save (send it again "
                      f"to stop at once)\n").encode())
@@ -260,13 +241,11 @@ def _stop_on_signals(ex, futs):
         for pid in workers():
             _kill(pid, signum)
 
-    for s in sigs:
-        signal.signal(s, handler)
-    try:
-        yield box
-    finally:
-        for s in sigs:
-            signal.signal(s, old[s] if old[s] is not None else signal.SIG_DFL)
+    def on_second(signum):
+        for pid in workers():  # their files stay as at the last checkpoint
+            _kill(pid, signal.SIGKILL)
+
+    return two_stage_signals(on_first=on_first, on_second=on_second)
 
 
 def _kill(pid, signum):
