@@ -27,7 +27,9 @@ COLUMNS = [
     ("tau_severed", "f8", "mu", "tension of the severed bond before the cut (NaN with c = 0)"),
     ("n_pruned", "i8", "", "bonds pruned with the cut (they no longer carry stress)"),
     ("relaxed", "i1", "", "1 if the network was relaxed and the mechanics columns are set"),
-    ("converged", "i1", "", "1 if that relaxation met ftol"),
+    ("converged", "i1", "",
+     "1 if that relaxation met its tolerance: ftol where relaxed = 1; where relaxed = 0 and "
+     "solver is set, the event was relaxed only for its rates (rate_tol)"),
     ("sigma_xx", "f8", "mu/l0", "stress tensor component xx (virial, bonds + bending)"),
     ("sigma_xy", "f8", "mu/l0", "shear stress xy"),
     ("sigma_yx", "f8", "mu/l0", "stress tensor component yx"),

@@ -89,6 +89,10 @@ def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, flo
 # ---------------------------------------------------------------------------------------
 #: alpha0 only sets the unit of time; outside this range t or the rates leave float64
 ALPHA0_RANGE = (1e-100, 1e100)
+#: the largest rate tolerance accepted: beyond it the rates' error is no longer small
+RATE_TOL_MAX = 1e-2
+#: the columns a relaxation between records (``rate_tol``) sets; its mechanics stay NaN
+RATES_ONLY_COLUMNS = ("converged", "nit", "cg_iters", "solver", "relax_time")
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
               "checkpoint_every", "local_first")
 STR_FIELDS = ("method", "preconditioner", "on_fail")
@@ -121,8 +125,14 @@ class SeverParams:
     Kinetics: ``c`` feedback (1/mu), ``alpha0`` in [1e-100, 1e100] bare rate.
     Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when the mode's stress,
     sigma_xy for shear, falls below it; checked at relaxed records), or nothing left that spans the box.
-    Records (only used when ``c == 0``; otherwise every event is relaxed and recorded):
-    ``record_every`` events and/or ``record_dz`` drop in z, whichever comes first.
+    Records (used when ``c == 0``, and with ``rate_tol > 0``; otherwise every event is
+    relaxed and recorded): ``record_every`` events and/or ``record_dz`` drop in z, whichever
+    comes first.
+    ``rate_tol`` (in [0, 0.01]; 0 = off, the default) is the accuracy the rates need: with
+    c != 0 an event between records is relaxed only until ``max |force| <=
+    max(ftol, rate_tol/|c|)``, enough for ``c*tension`` (the exponent of its rates) to within
+    about ``rate_tol``, and is not recorded (``relaxed = 0``); records are relaxed on to
+    ``ftol``.  It needs a record schedule.  Measured in docs/performance.md, "Session 7".
     Solver: ``ftol`` (max |force|), ``method``, ``preconditioner``; ``on_fail`` is
     ``"raise"`` (stop with an error) or ``"flag"`` (record ``converged = 0`` and go on);
     ``local_first`` (integer R >= 1, Newton only; 0 = off, the default) relaxes the nodes
@@ -156,12 +166,13 @@ class SeverParams:
     z_convention: str = "pruned"
     mode: str = "shear"
     local_first: int = 0
+    rate_tol: float = 0.0
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
         range, each naming the field and its allowed range) and normalise the types."""
         for name in ("z0", "gamma", "kappa", "mu", "c", "alpha0", "z_min", "t_max",
-                     "sigma_min", "record_dz", "ftol"):
+                     "sigma_min", "record_dz", "ftol", "rate_tol"):
             setattr(self, name, check_real(name, getattr(self, name)))
         for name in STR_FIELDS:
             v = getattr(self, name)
@@ -211,6 +222,12 @@ class SeverParams:
         if self.local_first and self.method != "newton":
             raise ValueError(f"local_first (R >= 1) needs method='newton', got "
                              f"method={self.method!r}; local_first=0 turns it off")
+        if not (0 <= self.rate_tol <= RATE_TOL_MAX):
+            raise ValueError(f"rate_tol must lie in [0, {RATE_TOL_MAX:g}] (0: every event "
+                             f"relaxed to ftol), got rate_tol={self.rate_tol}")
+        if self.rate_tol and not (self.record_every or self.record_dz):
+            raise ValueError(f"rate_tol={self.rate_tol:g} relaxes only the records to ftol: "
+                             f"give record_every >= 1 or record_dz > 0 (or rate_tol=0)")
         if self.on_fail not in ("raise", "flag"):
             raise ValueError(f"on_fail must be 'raise' or 'flag', got {self.on_fail!r}")
         return self
@@ -227,6 +244,13 @@ class SeverParams:
     @property
     def force_dependent(self) -> bool:
         return self.c != 0 and self.gamma != 0
+
+    @property
+    def rate_ftol(self) -> float:
+        """The force tolerance [mu] of a relaxation between records (``rate_tol``)."""
+        if not (self.rate_tol and self.force_dependent):
+            return self.ftol
+        return max(self.ftol, self.rate_tol / abs(self.c))
 
 
 class RelaxationError(RuntimeError):
@@ -316,14 +340,17 @@ class _Runner:
         if self.p.local_first:
             self.seeds.append(self.net.lattice.bonds[np.asarray(bonds, np.int64)].ravel())
 
-    def relax(self, cold=False) -> dict:
+    def relax(self, cold=False, ftol=None) -> dict:
         """Relax the current topology warm-started from the current positions.
 
         ``cold``: the start is the affine state (event 0); it is relaxed by kappa
         continuation (from larger kappa down by decades), which reaches a minimum far more
         reliably from there and defines which minimum the run starts from.
+        ``ftol``: the force tolerance [mu] (default ``p.ftol``; ``p.rate_ftol`` between
+        records with ``rate_tol``).
         """
         p, net = self.p, self.net
+        ftol = p.ftol if ftol is None else ftol
         t0 = time.perf_counter()
         opts = dict(kappa_continuation=True) if (cold and p.method == "newton"
                                                   and p.kappa > 0) else {}
@@ -337,18 +364,18 @@ class _Runner:
                 from . import local as _local
 
                 res = _local.relax_local_first(m, x0, seeds, p.local_first,
-                                               relax=self._relax, ftol=p.ftol,
+                                               relax=self._relax, ftol=ftol,
                                                method=p.method,
                                                preconditioner=p.preconditioner,
                                                state=self.solver_state)
                 seeds = None  # only the first call of a relaxation (uniaxial: the outer loop)
             else:
-                res = self._relax(m, x0, ftol=p.ftol, method=p.method,
+                res = self._relax(m, x0, ftol=ftol, method=p.method,
                                   preconditioner=p.preconditioner, state=self.solver_state,
                                   **opts)
             if not res.success and not opts and p.method == "newton" and p.kappa > 0:
                 # a hard rearrangement: retry once from the same start by kappa continuation
-                res2 = self._relax(m, x0, ftol=p.ftol, method=p.method,
+                res2 = self._relax(m, x0, ftol=ftol, method=p.method,
                                    preconditioner=p.preconditioner, kappa_continuation=True)
                 if res2.success or res2.fmax < res.fmax:
                     res2.method_used = f"{res2.method_used}+retry"
@@ -380,7 +407,7 @@ class _Runner:
         if not res.success and p.on_fail == "raise":
             raise RelaxationError(
                 f"event {self.event}: relaxation did not converge ({res.message}; "
-                f"fmax={res.fmax:.3g}, ftol={p.ftol:g}); rerun with on_fail='flag' to "
+                f"fmax={res.fmax:.3g}, ftol={ftol:g}); rerun with on_fail='flag' to "
                 f"record it and go on")
         net.x = res.x.reshape(-1, 2).copy()
         self.tau = m.tensions(res.x)
@@ -449,6 +476,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     stored = read_run_params(out, "resume")
     stored.setdefault("mode", "shear")  # runs recorded before the modes existed
     stored.setdefault("local_first", 0)  # runs recorded before the option existed
+    stored.setdefault("rate_tol", 0.0)
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
@@ -644,13 +672,16 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             row.update(severed=b, tau_severed=tau_b, n_pruned=len(gone), dt=dt, log_dt=log_dt,
                        log_alpha_total=log_total, prune_time=tp)
             stop = _stop_reason(p, r, row)
-            # with c = 0 nothing between records needs the mechanics
-            must_relax = (p.force_dependent or stop is not None
-                          or (not p.record_every and not p.record_dz)
-                          or (p.record_every and r.event % p.record_every == 0)
-                          or (p.record_dz and z_last_record - row["z"] >= p.record_dz - 1e-12))
+            record = (stop is not None
+                      or (not p.record_every and not p.record_dz)
+                      or (p.record_every and r.event % p.record_every == 0)
+                      or (p.record_dz and z_last_record - row["z"] >= p.record_dz - 1e-12))
             snap = bool(p.snapshot_every and r.event % p.snapshot_every == 0)
-            must_relax = must_relax or snap
+            # with c = 0 nothing between records needs the mechanics; with rate_tol the
+            # rates need the tensions only to about rate_tol/|c|
+            must_relax = record or snap or p.force_dependent
+            rates_only = (must_relax and not (record or snap) and p.rate_tol > 0
+                          and r.net.n_bonds > 0)
             if must_relax and r.net.n_bonds == 0:
                 # nothing left: the stress has dropped to exactly zero
                 row.update({k: 0.0 for k in MECHANICS}, nonaffinity=np.nan,
@@ -658,13 +689,19 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
                            F_yy=float(r.net.F_matrix[1, 1]))
             elif must_relax:
                 try:
-                    row.update(r.relax())
+                    if rates_only:
+                        obs = r.relax(ftol=p.rate_ftol)
+                        # not a record: the mechanics columns stay NaN (relaxed = 0)
+                        row.update({k: obs[k] for k in RATES_ONLY_COLUMNS})
+                    else:
+                        row.update(r.relax())
                 except RelaxationError:
                     if run_file is not None:
                         run_file.fail(rows, pruned, f"relaxation failed at event {r.event}")
                     raise
-                z_last_record = row["z"]
-                stop = stop or _stop_reason(p, r, row)
+                if not rates_only:
+                    z_last_record = row["z"]
+                    stop = stop or _stop_reason(p, r, row)
             rows.append(row)
             pruned.append(gone)
             if snap:

@@ -150,6 +150,9 @@ def test_seeds_depend_only_on_sweep_seed_and_grid_point():
     assert {r.name for r in a} < {r.name for r in c}
     # without force feedback the sever default of 100 records along z applies
     assert a[0].params["record_dz"] == pytest.approx(0.01) and "record_dz" not in a[2].params
+    # and with rate_tol (records to ftol, events between them only for their rates)
+    d = Sweep(**{**SPEC, "options": {**SPEC.get("options", {}), "rate_tol": 1e-3}}).runs()
+    assert d[2].params["c"] != 0 and d[2].params["record_dz"] == pytest.approx(0.01)
 
 
 def test_paired_realizations_share_their_seed_across_the_paired_keys():

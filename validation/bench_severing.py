@@ -6,10 +6,11 @@ per-event cost (issue 10, item 1).
     python validation/bench_severing.py --W 32 --c 0 --csv out.csv --append
     python validation/bench_severing.py --W 32 --c -50 --local-first 0 8   # with and without
     python validation/bench_severing.py --W 32 --c -50 --per-event ev.csv --by-z  # cost by z
+    python validation/bench_severing.py --W 32 --c -50 50 --rate-tol 0 1e-4   # exact / rates
 
 Scene: z0 = 3.6 -> z_min = 2.4, gamma = 0.2, kappa = 1e-5, seed 1, ftol = 1e-10 (the package's
 defaults otherwise); c = 0 relaxes at 100 records (every 0.012 in z), c != 0 after every
-event.  Every run is timed end to end (network generation, cold start, all events, HDF5
+event (with ``--rate-tol`` > 0: to max |f| <= rate_tol/|c| between the same 100 records).  Every run is timed end to end (network generation, cold start, all events, HDF5
 record); nothing is extrapolated, except that ``--max-events`` cuts a run short and is then
 reported as such.  Per relaxation (the cold start excluded) it reports the distribution of
 wall time, Newton/LM steps and factorisations (median, p90, p99, max, mean), and the share of
@@ -95,13 +96,16 @@ def per_event_rows(r):
     order; when a retry made two relax calls for one event the match is not possible and
     z / sigma_xy / H_total are NaN (said in the ``matched`` column)."""
     ev, warm = r["_records"], r["_warm"]
-    rel = np.flatnonzero(ev["relaxed"] == 1)[1:]  # event 0 is the cold start
+    # the relaxed events (records, and with rate_tol the events relaxed for their rates);
+    # event 0 is the cold start, "none" the empty network (no relaxation)
+    rel = np.flatnonzero((ev["solver"] != b"") & (ev["solver"] != b"none"))[1:]
     ok = len(rel) == len(warm)
     out = []
     for i, w in enumerate(warm):
         e = ev[rel[i]] if ok else None
         out.append(dict(W=r["W"], c=r["c"], local_first=r["local_first"],
-                        event=int(rel[i]) if ok else -1,
+                        rate_tol=r["rate_tol"], event=int(rel[i]) if ok else -1,
+                        record=int(e["relaxed"]) if ok else -1,
                         z=float(e["z"]) if ok else np.nan,
                         sigma_xy=float(e["sigma_xy"]) if ok else np.nan,
                         H_total=float(e["H_total"]) if ok else np.nan,
@@ -124,15 +128,15 @@ def by_z_table(rows):
             continue
         lines.append(f"({lo:.1f}, {hi:.1f}] {m.sum():>6} {cpu[m].sum():>7.1f} "
                      f"{100 * cpu[m].sum() / cpu.sum():>5.1f}% {st[m].mean():>10.1f} "
-                     f"{np.median(np.abs(s[m])):>17.1e}")
+                     f"{np.nanmedian(np.abs(s[m])) if np.isfinite(s[m]).any() else np.nan:>17.1e}")
     return lines
 
 
-def run_case(W, c, max_events, tmp, seed=1, local_first=0):
-    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}.h5")
+def run_case(W, c, max_events, tmp, seed=1, local_first=0, rate_tol=0.0):
+    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{rate_tol:g}.h5")
     kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag",
-              local_first=local_first)
-    if c == 0:
+              local_first=local_first, rate_tol=rate_tol if c != 0 else 0.0)
+    if c == 0 or kw["rate_tol"] > 0:
         kw["record_dz"] = (3.6 - 2.4) / 100
     if max_events:
         kw["max_events"] = max_events
@@ -153,7 +157,7 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0):
     s = np.sort(t)[::-1]
     top = s[: max(1, len(s) // 10)].sum() / s.sum() if len(s) else np.nan
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-    return dict(W=W, c=c, local_first=local_first, events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
+    return dict(W=W, c=c, local_first=local_first, rate_tol=kw["rate_tol"], events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
                 cold_s=cold,
                 relax_s=float(t.sum()), finished=res.stop_reason.startswith("z <=")
                 or res.stop_reason.startswith("nothing"), stop=res.stop_reason,
@@ -186,13 +190,21 @@ def main(argv=None):
                     help="SeverParams.local_first values (0: off, the default; R >= 1: relax "
                          "the cut's R-neighbourhood first); each runs the same cases, ratios "
                          "against the first value are printed")
+    ap.add_argument("--rate-tol", type=float, nargs="+", default=[0.0],
+                    help="SeverParams.rate_tol values (0: every event relaxed to ftol, the "
+                         "default; > 0: events between the 100 records relaxed to "
+                         "rate_tol/|c|); ratios against the first value are printed")
     a = ap.parse_args(argv)
+    variants = [(R, rt) for R in a.local_first for rt in a.rate_tol]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for W in a.W:
             for c in a.c:
-                for R in a.local_first:
-                    r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R)
+                for R, rt in variants:
+                    if c == 0 and rt != a.rate_tol[0]:
+                        continue  # rate_tol does nothing at c = 0
+                    r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R,
+                                 rate_tol=rt)
                     ev_rows = per_event_rows(r)
                     del r["_records"], r["_warm"]
                     rows.append(r)
@@ -206,7 +218,7 @@ def main(argv=None):
                             w.writerows(ev_rows)
                     if a.by_z:
                         print("\n".join(by_z_table(ev_rows)), flush=True)
-                    print(f"W={W} c={c:g} local_first={R}: {r['events']} events, "
+                    print(f"W={W} c={c:g} local_first={R} rate_tol={rt:g}: {r['events']} events, "
                           f"{r['relaxations']} relaxations, {r['wall_s']:.1f} s end to end, "
                           f"{r['cpu_s']:.1f} s CPU ({r['stop']})", flush=True)
                     if a.csv:
@@ -227,14 +239,17 @@ def main(argv=None):
               f"{r['fact_median']:.0f}/{r['fact_p90']:.0f}/{r['fact_p99']:.0f}/"
               f"{r['fact_max']:.0f} | {100 * r['top10_share']:.0f} %"
               + ("" if r["finished"] else f"  (cut short: {r['stop']})"))
-    if len(a.local_first) > 1:
-        print(f"\nlocal_first (ratios against local_first={a.local_first[0]}, same run):")
-        print(f"{'W':>4} {'c':>5} {'R':>3} | CPU s, ratio | CPU per relaxation med/p90/max/mean"
-              f" | global steps sum, fact. sum | local steps, fact., wall s | z* crossover")
+    if len(variants) > 1:
+        R0, rt0 = variants[0]
+        print(f"\nvariants (ratios against local_first={R0}, rate_tol={rt0:g}, same run):")
+        print(f"{'W':>4} {'c':>5} {'R':>3} {'rate_tol':>8} | CPU s, ratio | CPU per relaxation "
+              f"med/p90/max/mean | global steps sum, fact. sum | local steps, fact., wall s "
+              f"| z* crossover")
         for r in rows:
             b = next(x for x in rows if x["W"] == r["W"] and x["c"] == r["c"]
-                     and x["local_first"] == a.local_first[0])
-            print(f"{r['W']:>4} {r['c']:>5.0f} {r['local_first']:>3} | {r['cpu_s']:7.1f} "
+                     and x["local_first"] == R0 and x["rate_tol"] == (rt0 if r["c"] else 0))
+            print(f"{r['W']:>4} {r['c']:>5.0f} {r['local_first']:>3} {r['rate_tol']:>8g} | "
+                  f"{r['cpu_s']:7.1f} "
                   f"{r['cpu_s'] / b['cpu_s']:5.2f} | {r['cpu_median']:.3f}/{r['cpu_p90']:.3f}/"
                   f"{r['cpu_max']:.2f}/{r['cpu_mean']:.3f} | "
                   f"{r['steps_mean'] * r['relaxations']:.0f}, "
@@ -243,7 +258,7 @@ def main(argv=None):
                   f" (diff {r['z_star'] - b['z_star']:+.4f})")
     by = {}
     for r in rows:
-        if r["local_first"] != a.local_first[0]:
+        if (r["local_first"], r["rate_tol"]) != (variants[0][0], variants[0][1] if r["c"] else 0):
             continue
         by.setdefault(r["c"], []).append(r)
     for c, rs in by.items():

@@ -89,10 +89,12 @@ def run_sever(params: dict, out_path) -> dict:
 
 def _complete_sever(params: dict) -> dict:
     # as `quasistatic sever`: without force feedback the event order does not depend on the
-    # mechanics, so relax at 100 records along z instead of after every event
+    # mechanics, so relax at 100 records along z instead of after every event; with
+    # rate_tol the events between those records are relaxed only for their rates
     p = dict(params)
     if "record_dz" not in p and "record_every" not in p and (
-            p.get("c", 0.0) == 0 or p.get("gamma", 0.2) == 0):
+            p.get("c", 0.0) == 0 or p.get("gamma", 0.2) == 0
+            or (isinstance(p.get("rate_tol"), (int, float)) and p["rate_tol"] > 0)):
         from ..severing import SeverParams
 
         d = SeverParams()
