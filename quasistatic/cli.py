@@ -29,7 +29,7 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 
 SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
                 "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",
                 "checkpoint_every", "ftol", "method", "preconditioner", "on_fail", "z_convention",
-                "mode", "rate_tol")
+                "mode", "event_ftol")
 
 
 def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
@@ -238,7 +238,7 @@ def cmd_sever(args) -> int:
         kw = {k: getattr(args, k, getattr(d, k)) for k in SEVER_FIELDS}
         if kw["record_dz"] is None:
             kw["record_dz"] = ((args.z0 - args.z_min) / 100
-                               if args.c == 0 or args.rate_tol > 0 else 0.0)
+                               if args.c == 0 or args.event_ftol > 0 else 0.0)
         p = SeverParams(**kw).validate()
         if os.path.exists(args.out) and not args.overwrite:
             raise ValueError(f"out: {args.out!r} exists; use --resume to continue it or "
@@ -560,9 +560,9 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
     rec.add_argument("--no-plot", action="store_true", help="do not write figures")
     rec.add_argument("--record-every", type=int, default=0,
-                     help="with c=0 or --rate-tol: relax and record every k events")
+                     help="with c=0 or --event-ftol: relax and record every k events")
     rec.add_argument("--record-dz", type=float, default=None,
-                     help="with c=0 or --rate-tol: relax and record when z dropped by dz "
+                     help="with c=0 or --event-ftol: relax and record when z dropped by dz "
                           "(default (z0-z_min)/100: up to 100 records; a run that collapses "
                           "before z_min writes fewer)")
     rec.add_argument("--snapshot-every", type=int, default=0, help="positions every k events")
@@ -575,10 +575,11 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--ftol", type=float, default=1e-10, help="max |force| (default 1e-10)")
     sv.add_argument("--method", default="newton", help="newton | fire | fire2 (default newton)")
     sv.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
-    sv.add_argument("--rate-tol", type=float, default=0.0,
-                    help="with c != 0: relax events between records only until c*tension is "
-                         "accurate to about this (max |force| <= rate_tol/|c|), in [0, 0.01]; "
-                         "records use --ftol (default 0: every event relaxed to --ftol)")
+    sv.add_argument("--event-ftol", type=float, default=0.0,
+                    help="with c != 0: relax the events between records only to this max "
+                         "|force| (0 or in [ftol, 1e-2]; an approximation of the kinetics, "
+                         "measured in docs/performance.md); records use --ftol (default 0: "
+                         "every event relaxed to --ftol and recorded)")
     sv.add_argument("--on-fail", default="raise", choices=["raise", "flag"],
                     help="a relaxation that does not converge stops the run (raise) or is "
                          "recorded with converged=0 (flag)")

@@ -29,7 +29,7 @@ COLUMNS = [
     ("relaxed", "i1", "", "1 if the network was relaxed and the mechanics columns are set"),
     ("converged", "i1", "",
      "1 if that relaxation met its tolerance: ftol where relaxed = 1; where relaxed = 0 and "
-     "solver is set, the event was relaxed only for its rates (rate_tol)"),
+     "solver is set, the event was relaxed only to event_ftol"),
     ("sigma_xx", "f8", "mu/l0", "stress tensor component xx (virial, bonds + bending)"),
     ("sigma_xy", "f8", "mu/l0", "shear stress xy"),
     ("sigma_yx", "f8", "mu/l0", "stress tensor component yx"),

@@ -89,9 +89,9 @@ def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, flo
 # ---------------------------------------------------------------------------------------
 #: alpha0 only sets the unit of time; outside this range t or the rates leave float64
 ALPHA0_RANGE = (1e-100, 1e100)
-#: the largest rate tolerance accepted: beyond it the rates' error is no longer small
-RATE_TOL_MAX = 1e-2
-#: the columns a relaxation between records (``rate_tol``) sets; its mechanics stay NaN
+#: the largest event_ftol accepted [mu]
+EVENT_FTOL_MAX = 1e-2
+#: the columns a relaxation between records (``event_ftol``) sets; its mechanics stay NaN
 RATES_ONLY_COLUMNS = ("converged", "nit", "cg_iters", "solver", "relax_time")
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
               "checkpoint_every", "local_first")
@@ -125,14 +125,14 @@ class SeverParams:
     Kinetics: ``c`` feedback (1/mu), ``alpha0`` in [1e-100, 1e100] bare rate.
     Stop: ``z_min``, ``t_max``, ``max_events``, ``sigma_min`` (stop when the mode's stress,
     sigma_xy for shear, falls below it; checked at relaxed records), or nothing left that spans the box.
-    Records (used when ``c == 0``, and with ``rate_tol > 0``; otherwise every event is
+    Records (used when ``c == 0``, and with ``event_ftol > 0``; otherwise every event is
     relaxed and recorded): ``record_every`` events and/or ``record_dz`` drop in z, whichever
     comes first.
-    ``rate_tol`` (in [0, 0.01]; 0 = off, the default) is the accuracy the rates need: with
-    c != 0 an event between records is relaxed only until ``max |force| <=
-    max(ftol, rate_tol/|c|)``, enough for ``c*tension`` (the exponent of its rates) to within
-    about ``rate_tol``, and is not recorded (``relaxed = 0``); records are relaxed on to
-    ``ftol``.  It needs a record schedule.  Measured in docs/performance.md, "Session 7".
+    ``event_ftol`` (units mu; 0 = off, the default; else in [ftol, 1e-2]): with c != 0 an
+    event between records is relaxed only until ``max |force| <= event_ftol`` -- the rates
+    of the next draw come from that state -- and is not recorded (``relaxed = 0``); records
+    are relaxed on to ``ftol``.  It needs a record schedule.  It is an approximation of the
+    kinetics whose error is measured, not bounded: docs/performance.md, "Session 7".
     Solver: ``ftol`` (max |force|), ``method``, ``preconditioner``; ``on_fail`` is
     ``"raise"`` (stop with an error) or ``"flag"`` (record ``converged = 0`` and go on);
     ``local_first`` (integer R >= 1, Newton only; 0 = off, the default) relaxes the nodes
@@ -166,13 +166,13 @@ class SeverParams:
     z_convention: str = "pruned"
     mode: str = "shear"
     local_first: int = 0
-    rate_tol: float = 0.0
+    event_ftol: float = 0.0
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
         range, each naming the field and its allowed range) and normalise the types."""
         for name in ("z0", "gamma", "kappa", "mu", "c", "alpha0", "z_min", "t_max",
-                     "sigma_min", "record_dz", "ftol", "rate_tol"):
+                     "sigma_min", "record_dz", "ftol", "event_ftol"):
             setattr(self, name, check_real(name, getattr(self, name)))
         for name in STR_FIELDS:
             v = getattr(self, name)
@@ -222,12 +222,13 @@ class SeverParams:
         if self.local_first and self.method != "newton":
             raise ValueError(f"local_first (R >= 1) needs method='newton', got "
                              f"method={self.method!r}; local_first=0 turns it off")
-        if not (0 <= self.rate_tol <= RATE_TOL_MAX):
-            raise ValueError(f"rate_tol must lie in [0, {RATE_TOL_MAX:g}] (0: every event "
-                             f"relaxed to ftol), got rate_tol={self.rate_tol}")
-        if self.rate_tol and not (self.record_every or self.record_dz):
-            raise ValueError(f"rate_tol={self.rate_tol:g} relaxes only the records to ftol: "
-                             f"give record_every >= 1 or record_dz > 0 (or rate_tol=0)")
+        if not (self.event_ftol == 0 or self.ftol <= self.event_ftol <= EVENT_FTOL_MAX):
+            raise ValueError(f"event_ftol must be 0 (off: every event relaxed to ftol) or lie "
+                             f"in [ftol={self.ftol:g}, {EVENT_FTOL_MAX:g}], "
+                             f"got event_ftol={self.event_ftol}")
+        if self.event_ftol and not (self.record_every or self.record_dz):
+            raise ValueError(f"event_ftol={self.event_ftol:g} relaxes only the records to "
+                             f"ftol: give record_every >= 1 or record_dz > 0 (or event_ftol=0)")
         if self.on_fail not in ("raise", "flag"):
             raise ValueError(f"on_fail must be 'raise' or 'flag', got {self.on_fail!r}")
         return self
@@ -244,13 +245,6 @@ class SeverParams:
     @property
     def force_dependent(self) -> bool:
         return self.c != 0 and self.gamma != 0
-
-    @property
-    def rate_ftol(self) -> float:
-        """The force tolerance [mu] of a relaxation between records (``rate_tol``)."""
-        if not (self.rate_tol and self.force_dependent):
-            return self.ftol
-        return max(self.ftol, self.rate_tol / abs(self.c))
 
 
 class RelaxationError(RuntimeError):
@@ -346,8 +340,8 @@ class _Runner:
         ``cold``: the start is the affine state (event 0); it is relaxed by kappa
         continuation (from larger kappa down by decades), which reaches a minimum far more
         reliably from there and defines which minimum the run starts from.
-        ``ftol``: the force tolerance [mu] (default ``p.ftol``; ``p.rate_ftol`` between
-        records with ``rate_tol``).
+        ``ftol``: the force tolerance [mu] (default ``p.ftol``; ``p.event_ftol`` between
+        records).
         """
         p, net = self.p, self.net
         ftol = p.ftol if ftol is None else ftol
@@ -476,7 +470,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     stored = read_run_params(out, "resume")
     stored.setdefault("mode", "shear")  # runs recorded before the modes existed
     stored.setdefault("local_first", 0)  # runs recorded before the option existed
-    stored.setdefault("rate_tol", 0.0)
+    stored.setdefault("event_ftol", 0.0)
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
@@ -677,10 +671,10 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
                       or (p.record_every and r.event % p.record_every == 0)
                       or (p.record_dz and z_last_record - row["z"] >= p.record_dz - 1e-12))
             snap = bool(p.snapshot_every and r.event % p.snapshot_every == 0)
-            # with c = 0 nothing between records needs the mechanics; with rate_tol the
-            # rates need the tensions only to about rate_tol/|c|
+            # with c = 0 nothing between records needs the mechanics; with event_ftol the
+            # events between records are relaxed only as far as the user's tolerance
             must_relax = record or snap or p.force_dependent
-            rates_only = (must_relax and not (record or snap) and p.rate_tol > 0
+            rates_only = (must_relax and not (record or snap) and p.event_ftol > 0
                           and r.net.n_bonds > 0)
             if must_relax and r.net.n_bonds == 0:
                 # nothing left: the stress has dropped to exactly zero
@@ -690,7 +684,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             elif must_relax:
                 try:
                     if rates_only:
-                        obs = r.relax(ftol=p.rate_ftol)
+                        obs = r.relax(ftol=p.event_ftol)
                         # not a record: the mechanics columns stay NaN (relaxed = 0)
                         row.update({k: obs[k] for k in RATES_ONLY_COLUMNS})
                     else:

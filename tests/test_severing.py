@@ -143,17 +143,17 @@ def test_c0_sparse_records_equal_every_event_records():
     assert np.allclose(b["nonaffinity"][well], a["nonaffinity"][well], rtol=1e-6)
 
 
-def test_rate_tol_relaxes_between_records_only_for_the_rates():
-    """With rate_tol the events between records are relaxed to rate_tol/|c| and not recorded;
-    the records are relaxed to ftol; a schedule is required; c = 0 ignores it."""
+def test_event_ftol_relaxes_between_records_only_to_it():
+    """With event_ftol the events between records are relaxed to event_ftol and not
+    recorded; the records are relaxed to ftol; a schedule is required; c = 0 ignores it."""
     base = dict(SMALL, z_min=3.0, c=-50.0, kappa=1e-3, record_dz=0.05)
-    with pytest.raises(ValueError, match=r"^rate_tol=0.0001 relaxes only the records"):
-        sever(**dict(base, record_dz=0.0), rate_tol=1e-4)
-    res = sever(**base, rate_tol=1e-4)
+    with pytest.raises(ValueError, match=r"^event_ftol=0.0001 relaxes only the records"):
+        sever(**dict(base, record_dz=0.0), event_ftol=1e-4)
+    res = sever(**base, event_ftol=1e-4)
     ev = res.records
     rec, mid = ev["relaxed"] == 1, ev["relaxed"] == 0
     assert rec.sum() >= 5 and mid.sum() >= 2 * rec.sum()
-    # every event was relaxed (for its rates), the records to ftol
+    # every event was relaxed (the loose ones to event_ftol), the records to ftol
     assert np.all(ev["solver"] != b"") and np.all(ev["converged"] == 1)
     assert np.all(np.isnan(ev["sigma_xy"][mid])) and np.all(np.isfinite(ev["sigma_xy"][rec]))
     assert np.all(ev["fmax"][rec] <= 1e-10)
@@ -161,38 +161,11 @@ def test_rate_tol_relaxes_between_records_only_for_the_rates():
     dz = -np.diff(ev["z"][rec][:-1])
     assert np.all(dz >= 0.05 - 1e-12) and np.all(dz < 0.05 + 0.1)
     assert np.all(np.isfinite(ev["tau_severed"][1:]))
-    # c = 0: rate_tol changes nothing
+    # c = 0: event_ftol changes nothing (no relaxation between records anyway)
     a = sever(**dict(base, c=0.0)).records
-    b = sever(**dict(base, c=0.0), rate_tol=1e-4).records
+    b = sever(**dict(base, c=0.0), event_ftol=1e-4).records
     assert np.array_equal(a["severed"], b["severed"])
     assert np.array_equal(a["sigma_xy"], b["sigma_xy"], equal_nan=True)
-
-
-def test_rate_ftol_bounds_the_tension_error():
-    """The premise of rate_tol: a state relaxed to max |f| <= f_r after a load-bearing cut
-    has tensions within about f_r of the state relaxed on to ftol (measured ratio ~0.9 at
-    W = 32, docs/performance.md "Session 7"); here W = 16, three cuts, each of which moves
-    the tensions by far more than f_r."""
-    net = qs.make_network(16, 3.4, kappa=1e-5, gamma=0.2, rng=np.random.default_rng(2))
-    from quasistatic.solvers import relax
-
-    res = relax(net.model(), net.x.ravel(), ftol=1e-10, kappa_continuation=True)
-    net.x = res.x.reshape(-1, 2)
-    f_r = 2e-6
-    for _ in range(3):
-        tau = net.model().tensions(net.x.ravel())
-        act = np.flatnonzero(net.active)
-        big = np.flatnonzero(tau >= 0.1 * tau.max())
-        net.remove_bonds([int(act[big[len(big) // 2]])])
-        m = net.model()
-        loose = relax(m, net.x.ravel(), ftol=f_r)
-        full = relax(m, loose.x, ftol=1e-10)
-        assert loose.success and full.success and loose.fmax <= f_r
-        t_full = m.tensions(full.x)
-        assert np.abs(m.tensions(net.x.ravel()) - t_full).max() > 5 * f_r  # not vacuous
-        dtau = np.abs(m.tensions(loose.x) - t_full).max()
-        assert dtau <= f_r, dtau
-        net.x = full.x.reshape(-1, 2)
 
 
 def test_gamma0_needs_no_solve():
@@ -246,8 +219,8 @@ class _Abort(Exception):
 
 
 @pytest.mark.parametrize("extra", [dict(c=30.0), dict(c=0.0, record_dz=0.05),
-                                   dict(c=30.0, record_dz=0.05, rate_tol=1e-4)],
-                         ids=["c=30", "c=0-sparse", "c=30-rate_tol"])
+                                   dict(c=30.0, record_dz=0.05, event_ftol=1e-4)],
+                         ids=["c=30", "c=0-sparse", "c=30-event_ftol"])
 def test_resume_from_checkpoint_gives_same_events(tmp_path, extra):
     full = sever(**SMALL, **extra, out=tmp_path / "full.h5", checkpoint_every=5)
     part = tmp_path / "part.h5"
@@ -319,8 +292,8 @@ def test_resume_after_sigkill(tmp_path):
     (dict(alpha0=0.0), "alpha0"), (dict(alpha0=-1.0), "alpha0"), (dict(c=float("nan")), "c"),
     (dict(c=float("inf")), "c"), (dict(z_min=4.0), "z_min"), (dict(W=7), "W"),
     (dict(kappa=-1.0), "kappa"), (dict(gamma=float("nan")), "gamma"), (dict(on_fail="x"), "on_fail"),
-    (dict(rate_tol=-1e-4, record_dz=0.1), "rate_tol"), (dict(rate_tol=0.5, record_dz=0.1), "rate_tol"),
-    (dict(rate_tol=float("nan"), record_dz=0.1), "rate_tol"),
+    (dict(event_ftol=-1e-4, record_dz=0.1), "event_ftol"), (dict(event_ftol=0.5, record_dz=0.1), "event_ftol"),
+    (dict(event_ftol=float("nan"), record_dz=0.1), "event_ftol"),
 ])
 def test_bad_input_fails_before_work(kw, name):
     with pytest.raises(ValueError, match=rf"^{name} must"):

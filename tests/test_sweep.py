@@ -150,8 +150,8 @@ def test_seeds_depend_only_on_sweep_seed_and_grid_point():
     assert {r.name for r in a} < {r.name for r in c}
     # without force feedback the sever default of 100 records along z applies
     assert a[0].params["record_dz"] == pytest.approx(0.01) and "record_dz" not in a[2].params
-    # and with rate_tol (records to ftol, events between them only for their rates)
-    d = Sweep(**{**SPEC, "options": {**SPEC.get("options", {}), "rate_tol": 1e-3}}).runs()
+    # and with event_ftol (records to ftol, the events between them to event_ftol)
+    d = Sweep(**{**SPEC, "options": {**SPEC.get("options", {}), "event_ftol": 1e-5}}).runs()
     assert d[2].params["c"] != 0 and d[2].params["record_dz"] == pytest.approx(0.01)
 
 

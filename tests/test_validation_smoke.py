@@ -84,6 +84,19 @@ def test_bench_severing_per_event_table(tmp_path, capsys):
     assert shares and abs(sum(shares) - 100.0) < 0.5  # the bands cover every event here
 
 
+def test_event_ftol_check_samples_the_rates_error(tmp_path):
+    import event_ftol_check
+
+    out = tmp_path / "err.csv"
+    assert event_ftol_check.main(["--W", "16", "--c", "-50", "--sample-errors", "5",
+                                  "--max-events", "40", "--csv", str(out)]) == 0
+    rows = list(csv.DictReader(open(out)))
+    assert rows and all(0 <= float(r["tv"]) <= 1 for r in rows)
+    # the loose states were relaxed further, so the comparison measured something
+    assert all(float(r["max_c_dtau"]) >= 0 for r in rows)
+    assert any(int(r["nit_on"]) > 0 for r in rows)
+
+
 def test_threshold_fit_recovers_a_known_power_law():
     import phase_boundary
 

@@ -6,11 +6,11 @@ per-event cost (issue 10, item 1).
     python validation/bench_severing.py --W 32 --c 0 --csv out.csv --append
     python validation/bench_severing.py --W 32 --c -50 --local-first 0 8   # with and without
     python validation/bench_severing.py --W 32 --c -50 --per-event ev.csv --by-z  # cost by z
-    python validation/bench_severing.py --W 32 --c -50 50 --rate-tol 0 1e-4   # exact / rates
+    python validation/bench_severing.py --W 32 --c -50 50 --event-ftol 0 2e-5   # exact / loose
 
 Scene: z0 = 3.6 -> z_min = 2.4, gamma = 0.2, kappa = 1e-5, seed 1, ftol = 1e-10 (the package's
 defaults otherwise); c = 0 relaxes at 100 records (every 0.012 in z), c != 0 after every
-event (with ``--rate-tol`` > 0: to max |f| <= rate_tol/|c| between the same 100 records).  Every run is timed end to end (network generation, cold start, all events, HDF5
+event (with ``--event-ftol`` > 0: to max |f| <= event_ftol between the same 100 records).  Every run is timed end to end (network generation, cold start, all events, HDF5
 record); nothing is extrapolated, except that ``--max-events`` cuts a run short and is then
 reported as such.  Per relaxation (the cold start excluded) it reports the distribution of
 wall time, Newton/LM steps and factorisations (median, p90, p99, max, mean), and the share of
@@ -96,7 +96,7 @@ def per_event_rows(r):
     order; when a retry made two relax calls for one event the match is not possible and
     z / sigma_xy / H_total are NaN (said in the ``matched`` column)."""
     ev, warm = r["_records"], r["_warm"]
-    # the relaxed events (records, and with rate_tol the events relaxed for their rates);
+    # the relaxed events (records, and with event_ftol the events relaxed between them);
     # event 0 is the cold start, "none" the empty network (no relaxation)
     rel = np.flatnonzero((ev["solver"] != b"") & (ev["solver"] != b"none"))[1:]
     ok = len(rel) == len(warm)
@@ -104,7 +104,7 @@ def per_event_rows(r):
     for i, w in enumerate(warm):
         e = ev[rel[i]] if ok else None
         out.append(dict(W=r["W"], c=r["c"], local_first=r["local_first"],
-                        rate_tol=r["rate_tol"], event=int(rel[i]) if ok else -1,
+                        event_ftol=r["event_ftol"], event=int(rel[i]) if ok else -1,
                         record=int(e["relaxed"]) if ok else -1,
                         z=float(e["z"]) if ok else np.nan,
                         sigma_xy=float(e["sigma_xy"]) if ok else np.nan,
@@ -132,11 +132,11 @@ def by_z_table(rows):
     return lines
 
 
-def run_case(W, c, max_events, tmp, seed=1, local_first=0, rate_tol=0.0):
-    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{rate_tol:g}.h5")
+def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0):
+    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{event_ftol:g}.h5")
     kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag",
-              local_first=local_first, rate_tol=rate_tol if c != 0 else 0.0)
-    if c == 0 or kw["rate_tol"] > 0:
+              local_first=local_first, event_ftol=event_ftol if c != 0 else 0.0)
+    if c == 0 or kw["event_ftol"] > 0:
         kw["record_dz"] = (3.6 - 2.4) / 100
     if max_events:
         kw["max_events"] = max_events
@@ -157,7 +157,7 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0, rate_tol=0.0):
     s = np.sort(t)[::-1]
     top = s[: max(1, len(s) // 10)].sum() / s.sum() if len(s) else np.nan
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
-    return dict(W=W, c=c, local_first=local_first, rate_tol=kw["rate_tol"], events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
+    return dict(W=W, c=c, local_first=local_first, event_ftol=kw["event_ftol"], events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
                 cold_s=cold,
                 relax_s=float(t.sum()), finished=res.stop_reason.startswith("z <=")
                 or res.stop_reason.startswith("nothing"), stop=res.stop_reason,
@@ -190,21 +190,21 @@ def main(argv=None):
                     help="SeverParams.local_first values (0: off, the default; R >= 1: relax "
                          "the cut's R-neighbourhood first); each runs the same cases, ratios "
                          "against the first value are printed")
-    ap.add_argument("--rate-tol", type=float, nargs="+", default=[0.0],
-                    help="SeverParams.rate_tol values (0: every event relaxed to ftol, the "
-                         "default; > 0: events between the 100 records relaxed to "
-                         "rate_tol/|c|); ratios against the first value are printed")
+    ap.add_argument("--event-ftol", type=float, nargs="+", default=[0.0],
+                    help="SeverParams.event_ftol values (0: every event relaxed to ftol, the "
+                         "default; > 0: events between the 100 records relaxed to that max "
+                         "|force|); ratios against the first value are printed")
     a = ap.parse_args(argv)
-    variants = [(R, rt) for R in a.local_first for rt in a.rate_tol]
+    variants = [(R, rt) for R in a.local_first for rt in a.event_ftol]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for W in a.W:
             for c in a.c:
                 for R, rt in variants:
-                    if c == 0 and rt != a.rate_tol[0]:
-                        continue  # rate_tol does nothing at c = 0
+                    if c == 0 and rt != a.event_ftol[0]:
+                        continue  # event_ftol does nothing at c = 0
                     r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R,
-                                 rate_tol=rt)
+                                 event_ftol=rt)
                     ev_rows = per_event_rows(r)
                     del r["_records"], r["_warm"]
                     rows.append(r)
@@ -218,7 +218,7 @@ def main(argv=None):
                             w.writerows(ev_rows)
                     if a.by_z:
                         print("\n".join(by_z_table(ev_rows)), flush=True)
-                    print(f"W={W} c={c:g} local_first={R} rate_tol={rt:g}: {r['events']} events, "
+                    print(f"W={W} c={c:g} local_first={R} event_ftol={rt:g}: {r['events']} events, "
                           f"{r['relaxations']} relaxations, {r['wall_s']:.1f} s end to end, "
                           f"{r['cpu_s']:.1f} s CPU ({r['stop']})", flush=True)
                     if a.csv:
@@ -241,14 +241,14 @@ def main(argv=None):
               + ("" if r["finished"] else f"  (cut short: {r['stop']})"))
     if len(variants) > 1:
         R0, rt0 = variants[0]
-        print(f"\nvariants (ratios against local_first={R0}, rate_tol={rt0:g}, same run):")
-        print(f"{'W':>4} {'c':>5} {'R':>3} {'rate_tol':>8} | CPU s, ratio | CPU per relaxation "
+        print(f"\nvariants (ratios against local_first={R0}, event_ftol={rt0:g}, same run):")
+        print(f"{'W':>4} {'c':>5} {'R':>3} {'event_ftol':>8} | CPU s, ratio | CPU per relaxation "
               f"med/p90/max/mean | global steps sum, fact. sum | local steps, fact., wall s "
               f"| z* crossover")
         for r in rows:
             b = next(x for x in rows if x["W"] == r["W"] and x["c"] == r["c"]
-                     and x["local_first"] == R0 and x["rate_tol"] == (rt0 if r["c"] else 0))
-            print(f"{r['W']:>4} {r['c']:>5.0f} {r['local_first']:>3} {r['rate_tol']:>8g} | "
+                     and x["local_first"] == R0 and x["event_ftol"] == (rt0 if r["c"] else 0))
+            print(f"{r['W']:>4} {r['c']:>5.0f} {r['local_first']:>3} {r['event_ftol']:>8g} | "
                   f"{r['cpu_s']:7.1f} "
                   f"{r['cpu_s'] / b['cpu_s']:5.2f} | {r['cpu_median']:.3f}/{r['cpu_p90']:.3f}/"
                   f"{r['cpu_max']:.2f}/{r['cpu_mean']:.3f} | "
@@ -258,7 +258,7 @@ def main(argv=None):
                   f" (diff {r['z_star'] - b['z_star']:+.4f})")
     by = {}
     for r in rows:
-        if (r["local_first"], r["rate_tol"]) != (variants[0][0], variants[0][1] if r["c"] else 0):
+        if (r["local_first"], r["event_ftol"]) != (variants[0][0], variants[0][1] if r["c"] else 0):
             continue
         by.setdefault(r["c"], []).append(r)
     for c, rs in by.items():

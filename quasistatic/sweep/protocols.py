@@ -90,11 +90,11 @@ def run_sever(params: dict, out_path) -> dict:
 def _complete_sever(params: dict) -> dict:
     # as `quasistatic sever`: without force feedback the event order does not depend on the
     # mechanics, so relax at 100 records along z instead of after every event; with
-    # rate_tol the events between those records are relaxed only for their rates
+    # event_ftol the events between those records are relaxed only to that tolerance
     p = dict(params)
     if "record_dz" not in p and "record_every" not in p and (
             p.get("c", 0.0) == 0 or p.get("gamma", 0.2) == 0
-            or (isinstance(p.get("rate_tol"), (int, float)) and p["rate_tol"] > 0)):
+            or (isinstance(p.get("event_ftol"), (int, float)) and p["event_ftol"] > 0)):
         from ..severing import SeverParams
 
         d = SeverParams()
