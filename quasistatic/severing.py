@@ -91,8 +91,8 @@ def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, flo
 ALPHA0_RANGE = (1e-100, 1e100)
 #: the largest event_ftol accepted [mu]
 EVENT_FTOL_MAX = 1e-2
-#: the columns a relaxation between records (``event_ftol``) sets; its mechanics stay NaN
-RATES_ONLY_COLUMNS = ("converged", "nit", "cg_iters", "solver", "relax_time")
+#: the columns a loose relaxation between records (``event_ftol``) sets; mechanics stay NaN
+LOOSE_COLUMNS = ("converged", "nit", "cg_iters", "solver", "relax_time")
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
               "checkpoint_every", "local_first")
 STR_FIELDS = ("method", "preconditioner", "on_fail")
@@ -674,7 +674,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             # with c = 0 nothing between records needs the mechanics; with event_ftol the
             # events between records are relaxed only as far as the user's tolerance
             must_relax = record or snap or p.force_dependent
-            rates_only = (must_relax and not (record or snap) and p.event_ftol > 0
+            loose = (must_relax and not (record or snap) and p.event_ftol > 0
                           and r.net.n_bonds > 0)
             if must_relax and r.net.n_bonds == 0:
                 # nothing left: the stress has dropped to exactly zero
@@ -683,17 +683,17 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
                            F_yy=float(r.net.F_matrix[1, 1]))
             elif must_relax:
                 try:
-                    if rates_only:
+                    if loose:
                         obs = r.relax(ftol=p.event_ftol)
                         # not a record: the mechanics columns stay NaN (relaxed = 0)
-                        row.update({k: obs[k] for k in RATES_ONLY_COLUMNS})
+                        row.update({k: obs[k] for k in LOOSE_COLUMNS})
                     else:
                         row.update(r.relax())
                 except RelaxationError:
                     if run_file is not None:
                         run_file.fail(rows, pruned, f"relaxation failed at event {r.event}")
                     raise
-                if not rates_only:
+                if not loose:
                     z_last_record = row["z"]
                     stop = stop or _stop_reason(p, r, row)
             rows.append(row)
