@@ -326,6 +326,15 @@ def test_cli_sever_writes_record_and_figures(tmp_path):
     r = subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", "--alpha0", "-1"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "alpha0 must be" in r.stderr
+    # --event-ftol with c != 0: the default record schedule (up to 100 records) applies
+    loose = tmp_path / "loose.h5"
+    r = subprocess.run([sys.executable, "-m", "quasistatic.cli", "sever", "--W", "8", "--z0",
+                        "4.0", "--z-min", "3.0", "--c", "-50", "--event-ftol", "2e-5",
+                        "--no-plot", "-o", str(loose), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    run = read_run(loose)
+    assert run["params"]["event_ftol"] == 2e-5 and run["params"]["record_dz"] > 0
+    assert 0 < int(np.sum(run["events"]["relaxed"] == 1)) < len(run["events"])
 
 
 def test_stop_conditions_sigma_tmax_events():
