@@ -91,8 +91,6 @@ def gillespie_step(logr: np.ndarray, rng: np.random.Generator) -> tuple[int, flo
 ALPHA0_RANGE = (1e-100, 1e100)
 #: the largest event_ftol accepted [mu]
 EVENT_FTOL_MAX = 1e-2
-#: the columns a loose relaxation between records (``event_ftol``) sets; mechanics stay NaN
-LOOSE_COLUMNS = ("converged", "nit", "cg_iters", "solver", "relax_time")
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
               "checkpoint_every", "local_first")
 STR_FIELDS = ("method", "preconditioner", "on_fail")
@@ -334,17 +332,19 @@ class _Runner:
         if self.p.local_first:
             self.seeds.append(self.net.lattice.bonds[np.asarray(bonds, np.int64)].ravel())
 
-    def relax(self, cold=False, ftol=None) -> dict:
+    def relax(self, cold=False, loose=False) -> dict:
         """Relax the current topology warm-started from the current positions.
 
         ``cold``: the start is the affine state (event 0); it is relaxed by kappa
         continuation (from larger kappa down by decades), which reaches a minimum far more
         reliably from there and defines which minimum the run starts from.
-        ``ftol``: the force tolerance [mu] (default ``p.ftol``; ``p.event_ftol`` between
-        records).
+        ``loose``: an event between records (``event_ftol``): relaxed to ``p.event_ftol``
+        only, and only the solver's columns (``converged``, ``nit``, ``cg_iters``, ``solver``,
+        ``relax_time``) are returned -- the
+        mechanics of that state are not recorded, so they are not computed.
         """
         p, net = self.p, self.net
-        ftol = p.ftol if ftol is None else ftol
+        ftol = p.event_ftol if loose else p.ftol
         t0 = time.perf_counter()
         opts = dict(kappa_continuation=True) if (cold and p.method == "newton"
                                                   and p.kappa > 0) else {}
@@ -405,6 +405,11 @@ class _Runner:
                 f"record it and go on")
         net.x = res.x.reshape(-1, 2).copy()
         self.tau = m.tensions(res.x)
+        stats = dict(converged=int(bool(res.success)), nit=int(res.nit),
+                     cg_iters=int(getattr(res, "cg_iters", 0)), solver=res.method_used,
+                     relax_time=dt)
+        if loose:
+            return stats
         obs = observables(m, res.x, net.lattice.X)
         if p.mode == "shear":
             obs["sigma_mode"] = obs["sigma_xy"]
@@ -413,9 +418,7 @@ class _Runner:
 
             obs["sigma_mode"] = mode_stress(m, res.x, p.mode, p.gamma)
         obs["F_yy"] = float(m.box.F_matrix[1, 1])
-        obs.update(relaxed=1, converged=int(bool(res.success)), nit=int(res.nit),
-                   cg_iters=int(getattr(res, "cg_iters", 0)), solver=res.method_used,
-                   relax_time=dt)
+        obs.update(relaxed=1, **stats)
         return obs
 
     def topology_row(self) -> dict:
@@ -683,12 +686,8 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
                            F_yy=float(r.net.F_matrix[1, 1]))
             elif must_relax:
                 try:
-                    if loose:
-                        obs = r.relax(ftol=p.event_ftol)
-                        # not a record: the mechanics columns stay NaN (relaxed = 0)
-                        row.update({k: obs[k] for k in LOOSE_COLUMNS})
-                    else:
-                        row.update(r.relax())
+                    # not a record: the mechanics columns stay NaN (relaxed = 0)
+                    row.update(r.relax(loose=loose))
                 except RelaxationError:
                     if run_file is not None:
                         run_file.fail(rows, pruned, f"relaxation failed at event {r.event}")

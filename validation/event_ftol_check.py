@@ -53,6 +53,13 @@ def one(W, gamma, kappa, c, seed, event_ftol, record_dz=0.01):
     return res.records, time.process_time() - t0
 
 
+def _write_csv(path, rows):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def _tv(t1, t2, c):
     """Total-variation distance between the selection distributions of two tension sets."""
     l1, l2 = log_rates(t1, c), log_rates(t2, c)
@@ -65,9 +72,9 @@ def sample_errors(a):
     orig = sv._Runner.relax
     rows = []
 
-    def sampled(self, cold=False, ftol=None):
-        obs = orig(self, cold, ftol)
-        if ftol is not None and ftol > self.p.ftol and self.event % K == 0:
+    def sampled(self, cold=False, loose=False):
+        obs = orig(self, cold, loose)
+        if loose and self.event % K == 0:
             m, x = self.model, self.net.x.ravel().copy()
             full = relax(m, x, ftol=self.p.ftol)
             t0, t1 = m.tensions(x), m.tensions(full.x)
@@ -98,10 +105,7 @@ def sample_errors(a):
           f"TV: median {np.median(tv):.2e}, max {tv.max():.2e}, sum {tv.sum():.2e} "
           f"(over the sampled states; x{K} for all events)")
     if a.csv:
-        with open(a.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        _write_csv(a.csv, rows)
     return 0
 
 
@@ -169,10 +173,7 @@ def main(argv=None):
                   f"({dc[0] / dc[1] if dc[1] > 1e-12 else 0:+.1f} s.e.) | {dd[0]:>+14.4f} +- "
                   f"{dd[1]:.4f} ({dd[0] / dd[1] if dd[1] > 1e-12 else 0:+.1f} s.e.) | {ratio:.2f}")
     if a.csv:
-        with open(a.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        _write_csv(a.csv, rows)
     return 0
 
 
