@@ -71,10 +71,10 @@ def test_bench_severing_per_event_table(tmp_path, capsys):
     out = tmp_path / "ev.csv"
     bench_severing.main(["--W", "8", "--c", "-50", "--per-event", str(out), "--by-z"])
     rows = list(csv.DictReader(open(out)))
-    assert rows and all(r["matched"] == "True" for r in rows)
-    # one row per warm relaxation, matched to relaxed events in order (event 0 = cold start)
+    # one row per relaxed event (event 0, the cold start, excluded), each event once
     ev = [int(r["event"]) for r in rows]
-    assert ev == sorted(ev) and ev[0] >= 1 and len(set(ev)) == len(ev)
+    assert rows and ev == sorted(ev) and ev[0] >= 1 and len(set(ev)) == len(ev)
+    assert all(int(r["calls"]) >= 1 and r["record"] == "1" for r in rows)  # c != 0: all relaxed
     z = np.array([float(r["z"]) for r in rows])
     assert np.all(np.isfinite(z)) and z[-1] < z[0]
     assert all(int(r["steps"]) >= 0 and float(r["cpu_s"]) >= 0 for r in rows)
@@ -82,6 +82,28 @@ def test_bench_severing_per_event_table(tmp_path, capsys):
     shares = [float(line.split()[4].rstrip("%")) for line in text.splitlines()
               if line.startswith("(") and "]" in line]
     assert shares and abs(sum(shares) - 100.0) < 0.5  # the bands cover every event here
+
+
+def test_bench_severing_per_event_sums_the_calls_of_one_event():
+    """A continuation retry makes two relax calls for one event: they are one event's cost."""
+    import bench_severing
+
+    rec = np.zeros(5, dtype=[("relaxed", "i8"), ("z", "f8"), ("sigma_xy", "f8"),
+                             ("H_total", "f8")])
+    rec["relaxed"], rec["z"] = [1, 1, 0, 1, 1], [3.6, 3.5, 3.4, 3.3, 3.2]
+    # columns: wall, steps, factorisations, success, cpu, local steps, local fact., local wall
+    warm = np.array([[0.1, 5, 2, 1, 0.1, 0, 0, 0],
+                     [0.5, 1000, 40, 0, 0.4, 0, 0, 0],   # event 3 fails ...
+                     [0.3, 60, 9, 1, 0.2, 0, 0, 0],      # ... and is retried
+                     [0.2, 7, 3, 1, 0.2, 0, 0, 0]])
+    r = dict(W=8, c=-50.0, local_first=0, event_ftol=0.0, _records=rec, _warm=warm,
+             _events=np.array([1, 3, 3, 4]))
+    rows = bench_severing.per_event_rows(r)
+    assert [x["event"] for x in rows] == [1, 3, 4]
+    assert [x["calls"] for x in rows] == [1, 2, 1]
+    assert [x["steps"] for x in rows] == [5, 1060, 7]
+    assert rows[1]["factorisations"] == 49 and abs(rows[1]["cpu_s"] - 0.6) < 1e-12
+    assert [x["z"] for x in rows] == [3.5, 3.3, 3.2]
 
 
 def test_event_ftol_check_samples_the_rates_error(tmp_path):

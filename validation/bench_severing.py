@@ -33,6 +33,7 @@ import numpy as np
 
 import quasistatic as qs
 import quasistatic.local as local
+import quasistatic.severing as severing
 import quasistatic.solvers as solvers
 from quasistatic.transition import first_crossing
 
@@ -41,15 +42,29 @@ class _Recorder:
     """Wraps ``quasistatic.solvers.relax`` (and ``quasistatic.local.relax_local_first``,
     which calls it twice: the calls inside it are not counted separately) to log every
     relaxation's wall and CPU time, steps and factorisations (global phase; the local
-    phase's own steps, factorisations and wall time beside them)."""
+    phase's own steps, factorisations and wall time beside them).  Each row also carries
+    the event the severing loop was relaxing (``severing._Runner.relax`` is wrapped to tag
+    it), so that the relax calls of one event -- a continuation retry makes two -- can be
+    summed to that event's cost (:func:`per_event_rows`)."""
 
     def __init__(self):
         self.rows = []
+        self.events = []  # the event of each row (-1: a call outside the severing loop)
         self._orig = solvers.relax
         self._orig_local = local.relax_local_first
+        self._orig_runner = severing._Runner.relax
 
     def __enter__(self):
         depth = [0]
+        current = [-1]
+        orig_runner = self._orig_runner
+
+        def runner_relax(runner, *a, **k):
+            current[0] = runner.event
+            try:
+                return orig_runner(runner, *a, **k)
+            finally:
+                current[0] = -1
 
         def wrap(fn):
             def recorded(*a, **k):
@@ -66,16 +81,19 @@ class _Recorder:
                 self.rows.append((wall, int(r.nit), int(r.n_setups), bool(r.success), cpu,
                                   loc.get("nit", 0), loc.get("n_setups", 0),
                                   loc.get("time", 0.0)))
+                self.events.append(current[0])
                 return r
             return recorded
 
         solvers.relax = wrap(self._orig)
         local.relax_local_first = wrap(self._orig_local)
+        severing._Runner.relax = runner_relax
         return self
 
     def __exit__(self, *exc):
         solvers.relax = self._orig
         local.relax_local_first = self._orig_local
+        severing._Runner.relax = self._orig_runner
 
 
 def _dist(v):
@@ -91,26 +109,22 @@ Z_BANDS = ((3.3, 3.7), (3.1, 3.3), (2.9, 3.1), (2.7, 2.9), (0.0, 2.7))
 
 
 def per_event_rows(r):
-    """One dict per warm relaxation of a case: event, z, sigma_xy, H_total, steps,
-    factorisations, wall and CPU s.  The relaxations are matched to the relaxed events in
-    order; when a retry made two relax calls for one event the match is not possible and
-    z / sigma_xy / H_total are NaN (said in the ``matched`` column)."""
-    ev, warm = r["_records"], r["_warm"]
-    # the relaxed events (records, and with event_ftol the events relaxed between them);
-    # event 0 is the cold start, "none" the empty network (no relaxation)
-    rel = np.flatnonzero((ev["solver"] != b"") & (ev["solver"] != b"none"))[1:]
-    ok = len(rel) == len(warm)
+    """One dict per relaxed event of a case (the cold start excluded): event, whether it is a
+    record, z, sigma_xy, H_total, the number of relax calls (2 when a continuation retry
+    followed a failed relaxation), and their summed steps, factorisations, wall and CPU s.
+    sigma_xy and H_total are NaN for the loose events of ``event_ftol`` (not recorded)."""
+    ev, warm, tags = r["_records"], r["_warm"], r["_events"]
     out = []
-    for i, w in enumerate(warm):
-        e = ev[rel[i]] if ok else None
+    for e in np.unique(tags[tags > 0]):
+        m = tags == e
+        w = warm[m]
+        row = ev[e]
         out.append(dict(W=r["W"], c=r["c"], local_first=r["local_first"],
-                        event_ftol=r["event_ftol"], event=int(rel[i]) if ok else -1,
-                        record=int(e["relaxed"]) if ok else -1,
-                        z=float(e["z"]) if ok else np.nan,
-                        sigma_xy=float(e["sigma_xy"]) if ok else np.nan,
-                        H_total=float(e["H_total"]) if ok else np.nan,
-                        steps=int(w[1]), factorisations=int(w[2]), wall_s=float(w[0]),
-                        cpu_s=float(w[4]), matched=ok))
+                        event_ftol=r["event_ftol"], event=int(e), record=int(row["relaxed"]),
+                        z=float(row["z"]), sigma_xy=float(row["sigma_xy"]),
+                        H_total=float(row["H_total"]), calls=int(m.sum()),
+                        steps=int(w[:, 1].sum()), factorisations=int(w[:, 2].sum()),
+                        wall_s=float(w[:, 0].sum()), cpu_s=float(w[:, 4].sum())))
     return out
 
 
@@ -150,6 +164,7 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0):
     # continuation makes two relax calls, counted here as two relaxations
     cold = rows[0][0] if rows else np.nan
     warm = np.array(rows[1:], dtype=float).reshape(-1, 8)
+    tags = np.asarray(rec.events[1:], dtype=np.int64)
     t, nit, nset, tcpu = warm[:, 0], warm[:, 1], warm[:, 2], warm[:, 4]
     lnit, lset, lt = warm[:, 5], warm[:, 6], warm[:, 7]
     rel = ev[(ev["relaxed"] == 1) & (ev["n_bonds"] > 0)]
@@ -169,7 +184,7 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0):
                 local_steps=float(lnit.sum()), local_fact=float(lset.sum()),
                 local_wall_s=float(lt.sum()), z_star=zstar,
                 H_end=float(rel["H_total"][-1]) if len(rel) else np.nan,
-                n_nodes=int(res.network.lattice.n_nodes), _records=ev, _warm=warm)
+                n_nodes=int(res.network.lattice.n_nodes), _records=ev, _warm=warm, _events=tags)
 
 
 def main(argv=None):
@@ -206,7 +221,7 @@ def main(argv=None):
                     r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R,
                                  event_ftol=rt)
                     ev_rows = per_event_rows(r)
-                    del r["_records"], r["_warm"]
+                    del r["_records"], r["_warm"], r["_events"]
                     rows.append(r)
                     if a.per_event:
                         new = len(rows) == 1
