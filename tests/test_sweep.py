@@ -289,9 +289,13 @@ def test_sigterm_to_the_sweep_alone_stops_its_workers_too(tmp_path):
     # the runs in progress saved as interrupted; once (a loaded CI machine, session 5) one of
     # the two was left as at its last checkpoint ('running') -- not explained yet, so the
     # sweep's output is kept in the message; nothing is lost either way (the resume below)
+    # A run may also have finished between the poll above and the signal (a loaded machine
+    # starts the second worker late: CI, session 8, where the full message was cut off).
     n_int = sum(str(s).startswith("interrupted: SIGTERM") for s in status.values())
-    assert n_int >= 1 and all(s is None or s == "running" or s.startswith("interrupted")
-                              for s in status.values()), (status, so, se)
+    seen = "; ".join(f"r{i}: {s}" for i, s in enumerate(status.values()))
+    assert n_int >= 1, f"no run saved as interrupted: {seen}\n{se[-2000:]}"
+    assert all(s in (None, "running", "finished") or s.startswith("interrupted")
+               for s in status.values()), f"unexpected status: {seen}\n{se[-2000:]}"
     rep = run_sweep(str(spec), out, workers=2, verbose=False)
     assert rep.ok and sorted(rep.executed + rep.skipped) == sorted(names)
     assert rep.resumed
