@@ -39,7 +39,7 @@ def connectivity(bonds: np.ndarray, active: np.ndarray) -> float:
     b = bonds[active]
     if len(b) == 0:
         return 0.0
-    return 2.0 * len(b) / len(np.unique(b))
+    return 2.0 * len(b) / np.count_nonzero(np.bincount(b.ravel()))
 
 
 #: the z-counting conventions of :func:`make_network` (see the module docstring)

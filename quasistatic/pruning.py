@@ -12,7 +12,8 @@ Three rules, applied until nothing changes (:func:`prune`):
    its own rotates and translates freely about the node.  Found with networkx's biconnected
    components and the block-cut tree.  With ``kappa = 0`` triplets are ignored.
 
-Rules 1 and 2 are vectorised (numpy/scipy); rule 3 uses networkx.
+Rules 1 and 2 are vectorised (numpy/scipy); rule 3's biconnected components are a compiled
+(numba) Hopcroft-Tarjan, checked against networkx's in the tests.
 """
 from __future__ import annotations
 
@@ -20,8 +21,17 @@ from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+try:
+    import numba as _nb
+except ImportError:  # pragma: no cover - numba is a dependency
+    _nb = None
+
+
+def _jit(f):
+    if _nb is None:  # pragma: no cover - numba is a dependency; the same code runs uncompiled
+        return f
+    return _nb.njit(cache=True, nogil=True)(f)
 
 
 @dataclass
@@ -57,6 +67,37 @@ def remove_dangling(n_nodes, bonds, active):
         removed += k
 
 
+@_jit
+def _forest_potentials(n_nodes, start, nbr, nid, sgn, img):
+    # BFS over every cluster from its lowest node: component labels (in the order of their
+    # lowest node) and integer image potentials, pot[j] = pot[i] + img[e] along a tree edge
+    # e = (i, j) walked from i (sgn = +1) or from j (sgn = -1)
+    labels = np.full(n_nodes, -1, np.int64)
+    pot = np.zeros((n_nodes, 2), np.int64)
+    queue = np.empty(n_nodes, np.int64)
+    ncomp = 0
+    for root in range(n_nodes):
+        if labels[root] != -1 or start[root] == start[root + 1]:
+            continue
+        labels[root] = ncomp
+        head, tail = 0, 1
+        queue[0] = root
+        while head < tail:
+            v = queue[head]
+            head += 1
+            for k in range(start[v], start[v + 1]):
+                w = nbr[k]
+                if labels[w] == -1:
+                    labels[w] = ncomp
+                    e = nid[k]
+                    pot[w, 0] = pot[v, 0] + sgn[k] * img[e, 0]
+                    pot[w, 1] = pot[v, 1] + sgn[k] * img[e, 1]
+                    queue[tail] = w
+                    tail += 1
+        ncomp += 1
+    return labels, pot
+
+
 def winding_potentials(n_nodes, bonds, images, active):
     """Spanning-forest potentials of the active graph.
 
@@ -65,49 +106,26 @@ def winding_potentials(n_nodes, bonds, images, active):
     labels : (N,) component label of each node (-1 for nodes without active bonds)
     mismatch : (M, 2) int winding ``(nx, ny)`` of each bond's fundamental cycle (zero on
         tree edges and on inactive bonds).  A cluster (or a block) can be strained by shear
-        iff some of its bonds have ``mismatch[:, 1] != 0``.
+        iff some of its bonds have ``mismatch[:, 1] != 0``.  Which bonds are tree edges
+        depends on the spanning forest (a BFS from each cluster's lowest node); whether a
+        cluster or a block has a bond with ``mismatch[:, 1] != 0`` does not (the fundamental
+        cycles of any spanning forest generate the cycle space, and those of a block's
+        non-tree edges lie in the block).
     """
     idx = np.flatnonzero(active)
-    b = bonds[idx]
-    used = np.zeros(n_nodes, dtype=bool)
-    used[b.ravel()] = True
-    # signed edge ids (+-(k+1)) so that the tree edge's orientation can be read back
-    ids = np.arange(1, len(idx) + 1)
-    A = sp.csr_matrix((np.concatenate([ids, -ids]),
-                       (np.concatenate([b[:, 0], b[:, 1]]), np.concatenate([b[:, 1], b[:, 0]]))),
-                      shape=(n_nodes + 1, n_nodes + 1))
-    ncomp, lab = connected_components(A[:n_nodes, :n_nodes], directed=False)
-    labels = np.where(used, lab, -1)
-    # a virtual root joined to one node of each cluster gives one BFS for the whole forest
-    reps = np.unique(labels[used], return_index=True)[1]
-    rep_nodes = np.flatnonzero(used)[reps]
-    root = n_nodes
-    R = sp.csr_matrix((np.full(len(rep_nodes), len(idx) + 1), (np.full(len(rep_nodes), root),
-                       rep_nodes)), shape=(n_nodes + 1, n_nodes + 1))
-    G = (A + R + R.T).tocsr()
-    order, pred = breadth_first_order(G, root, directed=True, return_predecessors=True)
-    pot = np.zeros((n_nodes + 1, 2), dtype=np.int64)
-    step = np.zeros((n_nodes + 1, 2), dtype=np.int64)
-    anc = np.full(n_nodes + 1, root)
-    tree = order[1:]
-    p = pred[tree]
-    tree_is_edge = p != root
-    te, tp = tree[tree_is_edge], p[tree_is_edge]
-    sid = np.asarray(A[tp, te]).ravel()
-    img = images[idx[np.abs(sid) - 1]] * np.sign(sid)[:, None]
-    step[te] = img
-    anc[te] = tp
-    # pointer doubling: pot[v] = sum of steps from the root down to v
-    pot[:] = step
-    while True:
-        nxt = anc[anc]
-        pot_new = pot + np.where((anc != root)[:, None], pot[anc], 0)
-        if np.all(anc == root):
-            break
-        pot = np.where((anc != root)[:, None], pot_new, pot)
-        anc = np.where(anc != root, nxt, anc)
+    b = bonds[idx].astype(np.int64)
+    m = len(idx)
+    ends = np.concatenate([b[:, 0], b[:, 1]])
+    other = np.concatenate([b[:, 1], b[:, 0]])
+    eid = np.concatenate([np.arange(m), np.arange(m)])
+    sgn = np.concatenate([np.ones(m, np.int64), -np.ones(m, np.int64)])
+    order = np.argsort(ends, kind="stable")
+    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).astype(np.int64)
+    img = np.ascontiguousarray(images[idx], dtype=np.int64)
+    labels, pot = _forest_potentials(int(n_nodes), start, other[order], eid[order],
+                                     sgn[order], img)
     mismatch = np.zeros((len(bonds), 2), dtype=np.int64)
-    mismatch[idx] = pot[b[:, 0]] + images[idx] - pot[b[:, 1]]
+    mismatch[idx] = pot[b[:, 0]] + img - pot[b[:, 1]]
     return labels, mismatch
 
 
@@ -122,15 +140,79 @@ def remove_unstrainable(n_nodes, bonds, images, active):
     return active & ~kill, int(kill.sum()), mismatch
 
 
+@_jit
+def _blocks_csr(n_nodes, start, nbr, nid, m):
+    # iterative Hopcroft-Tarjan over the CSR adjacency (start, nbr = neighbour, nid = edge id)
+    disc = np.full(n_nodes, -1, np.int64)
+    low = np.zeros(n_nodes, np.int64)
+    block = np.full(m, -1, np.int64)
+    vs = np.empty(n_nodes, np.int64)   # DFS stack: node, edge it was entered by, next slot
+    pes = np.empty(n_nodes, np.int64)
+    ks = np.empty(n_nodes, np.int64)
+    estack = np.empty(m, np.int64)
+    nb = 0
+    clock = 0
+    for root in range(n_nodes):
+        # roots in increasing node order, as np.unique(edges) gave them: the same labels
+        if disc[root] != -1 or start[root] == start[root + 1]:
+            continue
+        disc[root] = clock
+        low[root] = clock
+        clock += 1
+        top = 0
+        vs[0], pes[0], ks[0] = root, -1, start[root]
+        ne = 0
+        while top >= 0:
+            v = vs[top]
+            k = ks[top]
+            if k < start[v + 1]:
+                ks[top] = k + 1
+                e = nid[k]
+                if e == pes[top]:
+                    continue
+                w = nbr[k]
+                dw = disc[w]
+                if dw == -1:
+                    estack[ne] = e
+                    ne += 1
+                    disc[w] = clock
+                    low[w] = clock
+                    clock += 1
+                    top += 1
+                    vs[top], pes[top], ks[top] = w, e, start[w]
+                elif dw < disc[v]:
+                    estack[ne] = e  # back edge to an ancestor
+                    ne += 1
+                    if dw < low[v]:
+                        low[v] = dw
+            else:
+                pe = pes[top]
+                top -= 1
+                if top >= 0:
+                    u = vs[top]
+                    if low[v] < low[u]:
+                        low[u] = low[v]
+                    if low[v] >= disc[u]:  # u separates v's subtree: close a block
+                        while True:
+                            ne -= 1
+                            e2 = estack[ne]
+                            block[e2] = nb
+                            if e2 == pe:
+                                break
+                        nb += 1
+    return block
+
+
 def edge_blocks(n_nodes, edges):
     """Biconnected components of the edges of a simple graph (iterative Hopcroft-Tarjan).
 
     ``edges`` (m, 2) int.  Returns ``block`` (m,), the block label of every edge.  A node
     whose edges lie in two or more blocks is an articulation point.  This is the hot part of
-    pruning during severing, so it runs on flat Python lists rather than a networkx graph
-    (about 5x faster at W = 64); :func:`edge_blocks_nx` is the networkx reference that the
-    tests compare it with.
+    pruning during severing (once per event), so it is compiled with numba: 0.3 ms instead of
+    the 25 ms of a flat-list Python version at W = 64 (``validation/bench_prune.py``);
+    :func:`edge_blocks_nx` is the networkx reference that the tests compare it with.
     """
+    edges = np.asarray(edges, dtype=np.int64)
     m = len(edges)
     if m == 0:
         return np.zeros(0, np.int64)
@@ -138,58 +220,9 @@ def edge_blocks(n_nodes, edges):
     other = np.concatenate([edges[:, 1], edges[:, 0]])
     eid = np.concatenate([np.arange(m), np.arange(m)])
     order = np.argsort(ends, kind="stable")
-    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).tolist()
-    nbr = other[order].tolist()
-    nid = eid[order].tolist()
-    disc = [-1] * n_nodes
-    low = [0] * n_nodes
-    block = [-1] * m
-    nb = 0
-    clock = 0
-    for root in np.unique(edges).tolist():
-        if disc[root] != -1:
-            continue
-        disc[root] = low[root] = clock
-        clock += 1
-        vs, pes, ks = [root], [-1], [start[root]]
-        estack = []
-        while vs:
-            v = vs[-1]
-            k = ks[-1]
-            if k < start[v + 1]:
-                ks[-1] = k + 1
-                e = nid[k]
-                if e == pes[-1]:
-                    continue
-                w = nbr[k]
-                dw = disc[w]
-                if dw == -1:
-                    estack.append(e)
-                    disc[w] = low[w] = clock
-                    clock += 1
-                    vs.append(w)
-                    pes.append(e)
-                    ks.append(start[w])
-                elif dw < disc[v]:
-                    estack.append(e)  # back edge to an ancestor
-                    if dw < low[v]:
-                        low[v] = dw
-            else:
-                vs.pop()
-                pe = pes.pop()
-                ks.pop()
-                if vs:
-                    u = vs[-1]
-                    if low[v] < low[u]:
-                        low[u] = low[v]
-                    if low[v] >= disc[u]:  # u separates v's subtree: close a block
-                        while True:
-                            e2 = estack.pop()
-                            block[e2] = nb
-                            if e2 == pe:
-                                break
-                        nb += 1
-    return np.asarray(block, dtype=np.int64)
+    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).astype(np.int64)
+    return _blocks_csr(int(n_nodes), start, other[order].astype(np.int64),
+                       eid[order].astype(np.int64), m)
 
 
 def edge_blocks_nx(n_nodes, edges):

@@ -170,6 +170,29 @@ def test_pruned_network_invariants(seed, with_triplets):
             assert across or spans, f"freely hinged part at node {v}"
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_winding_potentials_classify_clusters_like_a_cycle_basis(seed):
+    """Which clusters of a raw dilution wind the box in y, by the compiled spanning-forest
+    potentials, against networkx's cycle basis (both ways: rule 2 must not over-prune)."""
+    from quasistatic.pruning import winding_potentials
+
+    lat, raw = _raw_diluted(12, 2.0 + 0.2 * seed, seed)  # many small clusters, one spanning
+    labels, mismatch = winding_potentials(lat.n_nodes, lat.bonds, lat.images, raw)
+    comps = list(nx.connected_components(nx.Graph(_graph(lat, raw))))
+    assert len(comps) > 1
+    n_ref = 0
+    winds = set(labels[lat.bonds[raw & (mismatch[:, 1] != 0), 0]].tolist())
+    for comp in comps:
+        lab = {int(labels[v]) for v in comp}
+        assert len(lab) == 1  # one label per cluster
+        ref = any(w != 0 for w in _cycle_y_windings(lat, raw, comp))
+        assert (lab.pop() in winds) == ref
+        n_ref += ref
+    assert np.all(labels[np.setdiff1d(np.arange(lat.n_nodes), lat.bonds[raw].ravel())] == -1)
+    assert not np.any(mismatch[~raw])
+    assert 0 < n_ref < len(comps)  # both kinds of cluster were classified
+
+
 def test_pruning_is_idempotent_and_removes_what_raw_dilution_leaves():
     lat, raw = _raw_diluted(16, 3.3, 11)
     trips = lat.triplets()[0]
