@@ -174,7 +174,8 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0):
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
     return dict(W=W, c=c, local_first=local_first, event_ftol=kw["event_ftol"], events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
                 cold_s=cold,
-                relax_s=float(t.sum()), finished=res.stop_reason.startswith("z <=")
+                relax_s=float(t.sum()), relax_cpu_s=float(tcpu.sum()),
+                prune_s=float(np.nansum(ev["prune_time"])), finished=res.stop_reason.startswith("z <=")
                 or res.stop_reason.startswith("nothing"), stop=res.stop_reason,
                 z_end=float(ev["z"][-1]), unconverged=unconv, top10_share=float(top),
                 **{f"t_{k}": v for k, v in _dist(t).items()},
@@ -235,7 +236,9 @@ def main(argv=None):
                         print("\n".join(by_z_table(ev_rows)), flush=True)
                     print(f"W={W} c={c:g} local_first={R} event_ftol={rt:g}: {r['events']} events, "
                           f"{r['relaxations']} relaxations, {r['wall_s']:.1f} s end to end, "
-                          f"{r['cpu_s']:.1f} s CPU ({r['stop']})", flush=True)
+                          f"{r['cpu_s']:.1f} s CPU, of which warm relaxations "
+                          f"{r['relax_cpu_s']:.1f} s; pruning {r['prune_s']:.1f} s wall "
+                          f"({r['stop']})", flush=True)
                     if a.csv:
                         new = not (a.append or rows[:-1]) or not os.path.exists(a.csv)
                         with open(a.csv, "w" if new else "a", newline="") as f:
