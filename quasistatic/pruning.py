@@ -208,8 +208,9 @@ def edge_blocks(n_nodes, edges):
 
     ``edges`` (m, 2) int.  Returns ``block`` (m,), the block label of every edge.  A node
     whose edges lie in two or more blocks is an articulation point.  This is the hot part of
-    pruning during severing (once per event), so it is compiled with numba: 0.3 ms instead of
-    the 25 ms of a flat-list Python version at W = 64 (``validation/bench_prune.py``);
+    pruning during severing (once per event), so it is compiled with numba: 0.6-0.9 ms instead
+    of the 17 ms of the flat-list Python version it replaced, at W = 64 (one call; pruning per
+    cut 30 -> 7 ms, ``validation/bench_prune.py``);
     :func:`edge_blocks_nx` is the networkx reference that the tests compare it with.
     """
     edges = np.asarray(edges, dtype=np.int64)
