@@ -254,7 +254,6 @@ def remove_hinged(n_nodes, bonds, active, mismatch, trip_bonds=None):
     art_mask = cnt >= 2
     if not art_mask.any():
         return active, 0
-    art = set(np.flatnonzero(art_mask).tolist())
     block_of = np.full(len(bonds), -1)
     block_of[idx] = blk
     order_b = np.argsort(blk, kind="stable")
@@ -274,8 +273,10 @@ def remove_hinged(n_nodes, bonds, active, mismatch, trip_bonds=None):
             joins.setdefault(int(v), []).append((int(p), int(q)))
     # block-cut tree: the blocks at each articulation point
     blocks_at = {}
+    arts_of = {}  # block -> its articulation points
     for v, k in nb_pairs[art_mask[nb_pairs[:, 0]]].tolist():
         blocks_at.setdefault(v, []).append(k)
+        arts_of.setdefault(k, []).append(v)
     # block-cut tree, rooted in every cluster at a y-winding block (clusters without one
     # were removed by rule 2)
     visited = np.zeros(nblk, dtype=bool)
@@ -291,7 +292,7 @@ def remove_hinged(n_nodes, bonds, active, mismatch, trip_bonds=None):
         while stack:
             k = stack.pop()
             order.append(k)
-            for v in set(bonds[blocks[k]].ravel().tolist()) & art:
+            for v in arts_of.get(k, ()):
                 if v == parent_art[k]:
                     continue
                 new = [c for c in blocks_at[v] if not visited[c]]
