@@ -9,11 +9,13 @@ Three rules, applied until nothing changes (:func:`prune`):
    winding of a fundamental cycle is the potential mismatch of its non-tree edge.
 3. **Freely hinged clusters**: a part that hangs from the rest by a single node (an
    articulation point) with no bending triplet across that node and no y-winding cycle of
-   its own rotates and translates freely about the node.  Found with networkx's biconnected
+   its own rotates and translates freely about the node.  Found with the biconnected
    components and the block-cut tree.  With ``kappa = 0`` triplets are ignored.
 
-Rules 1 and 2 are vectorised (numpy/scipy); rule 3's biconnected components are a compiled
-(numba) Hopcroft-Tarjan, checked against networkx's in the tests.
+Rule 1 is vectorised numpy; the graph searches of rules 2 and 3 (a BFS for the spanning-forest
+potentials, Hopcroft-Tarjan for the biconnected components) are compiled with numba, because
+pruning runs after every severing event.  The tests check them against networkx (biconnected
+components, cycle bases) on diluted lattices.
 """
 from __future__ import annotations
 
