@@ -50,6 +50,14 @@ def n_checkpointed(path) -> int:
         return 0
 
 
+def _read(path):
+    try:
+        with open(path) as f:
+            return f.read().strip()
+    except FileNotFoundError:
+        return None
+
+
 def wait_for(cond, proc, timeout=120.0, poll=0.01):
     """Poll ``cond()`` until it holds or ``proc`` ends; True if it held."""
     deadline = time.monotonic() + timeout
@@ -200,7 +208,9 @@ def test_concurrent_writers_never_mix(tmp_path, reference):
 
     a = subprocess.Popen(args(4), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                          text=True, env=ENV)
-    assert wait_for(lambda: os.path.exists(f"{p}.lock"), a)
+    # the lock file appears at open(), the pid in it only after the flock: stopping the writer
+    # between the two let the second one take the lock (a failure here, once, session 8)
+    assert wait_for(lambda: _read(f"{p}.lock") == str(a.pid), a)
     a.send_signal(signal.SIGSTOP)
     try:
         b = subprocess.run(args(5), capture_output=True, text=True, env=ENV)
