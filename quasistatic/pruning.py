@@ -69,6 +69,19 @@ def remove_dangling(n_nodes, bonds, active):
         removed += k
 
 
+def _adjacency(n_nodes, edges):
+    """CSR adjacency of an undirected edge list (m, 2) int64: ``start`` (N + 1,), and per slot
+    the neighbour ``nbr`` and edge id ``nid`` (2m,); ``order`` maps slots to the stacked
+    (forward, backward) half-edges."""
+    m = len(edges)
+    ends = np.concatenate([edges[:, 0], edges[:, 1]])
+    order = np.argsort(ends, kind="stable")
+    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).astype(np.int64)
+    nbr = np.concatenate([edges[:, 1], edges[:, 0]])[order].astype(np.int64)
+    nid = np.concatenate([np.arange(m), np.arange(m)])[order].astype(np.int64)
+    return start, nbr, nid, order
+
+
 @_jit
 def _forest_potentials(n_nodes, start, nbr, nid, sgn, img):
     # BFS over every cluster from its lowest node: component labels (in the order of their
@@ -117,15 +130,10 @@ def winding_potentials(n_nodes, bonds, images, active):
     idx = np.flatnonzero(active)
     b = bonds[idx].astype(np.int64)
     m = len(idx)
-    ends = np.concatenate([b[:, 0], b[:, 1]])
-    other = np.concatenate([b[:, 1], b[:, 0]])
-    eid = np.concatenate([np.arange(m), np.arange(m)])
-    sgn = np.concatenate([np.ones(m, np.int64), -np.ones(m, np.int64)])
-    order = np.argsort(ends, kind="stable")
-    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).astype(np.int64)
+    start, nbr, nid, order = _adjacency(n_nodes, b)
+    sgn = np.concatenate([np.ones(m, np.int64), -np.ones(m, np.int64)])[order]
     img = np.ascontiguousarray(images[idx], dtype=np.int64)
-    labels, pot = _forest_potentials(int(n_nodes), start, other[order], eid[order],
-                                     sgn[order], img)
+    labels, pot = _forest_potentials(int(n_nodes), start, nbr, nid, sgn, img)
     mismatch = np.zeros((len(bonds), 2), dtype=np.int64)
     mismatch[idx] = pot[b[:, 0]] + img - pot[b[:, 1]]
     return labels, mismatch
@@ -219,13 +227,8 @@ def edge_blocks(n_nodes, edges):
     m = len(edges)
     if m == 0:
         return np.zeros(0, np.int64)
-    ends = np.concatenate([edges[:, 0], edges[:, 1]])
-    other = np.concatenate([edges[:, 1], edges[:, 0]])
-    eid = np.concatenate([np.arange(m), np.arange(m)])
-    order = np.argsort(ends, kind="stable")
-    start = np.searchsorted(ends[order], np.arange(n_nodes + 1)).astype(np.int64)
-    return _blocks_csr(int(n_nodes), start, other[order].astype(np.int64),
-                       eid[order].astype(np.int64), m)
+    start, nbr, nid, _ = _adjacency(n_nodes, edges)
+    return _blocks_csr(int(n_nodes), start, nbr, nid, m)
 
 
 def edge_blocks_nx(n_nodes, edges):
