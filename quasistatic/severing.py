@@ -340,8 +340,8 @@ class _Runner:
         reliably from there and defines which minimum the run starts from.
         ``loose``: an event between records (``event_ftol``): relaxed to ``p.event_ftol``
         only, and only the solver's columns (``converged``, ``nit``, ``cg_iters``, ``solver``,
-        ``relax_time``) are returned -- the
-        mechanics of that state are not recorded, so they are not computed.
+        ``relax_time``) are returned: the mechanics of that state are not recorded, so they
+        are not computed.
         """
         p, net = self.p, self.net
         ftol = p.event_ftol if loose else p.ftol
@@ -678,7 +678,7 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
             # events between records are relaxed only as far as the user's tolerance
             must_relax = record or snap or p.force_dependent
             loose = (must_relax and not (record or snap) and p.event_ftol > 0
-                          and r.net.n_bonds > 0)
+                     and r.net.n_bonds > 0)
             if must_relax and r.net.n_bonds == 0:
                 # nothing left: the stress has dropped to exactly zero
                 row.update({k: 0.0 for k in MECHANICS}, nonaffinity=np.nan,

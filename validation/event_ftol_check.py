@@ -31,11 +31,10 @@ import numpy as np
 
 import quasistatic as qs
 import quasistatic.severing as sv
-from quasistatic.severing import log_rates
+from feedback_shift import WINDOW  # the study's windows: (z0, z_min, sigma_min) per strain
+from quasistatic.severing import EVENT_FTOL_MAX, SeverParams, log_rates
 from quasistatic.solvers import relax
 from quasistatic.transition import first_crossing, mean_sem, stress_drop
-
-WINDOW = {0.1: (4.1, 3.2, 4e-6), 0.2: (3.9, 2.9, 8e-6), 0.3: (3.9, 2.5, 2e-5)}
 
 
 def zstar(ev) -> tuple[float, float]:
@@ -128,9 +127,10 @@ def main(argv=None):
         return sample_errors(a)
     if any(c == 0 for c in a.c):
         ap.error("--c: event_ftol changes nothing at c = 0")
-    for f in a.event_ftol:
-        if not 1e-10 <= f <= 1e-2:
-            ap.error(f"--event-ftol must lie in [ftol = 1e-10, 1e-2], got {f}")
+    ftol = SeverParams().ftol
+    for f in a.event_ftol:  # checked here: the exact run of each pair comes first
+        if not ftol <= f <= EVENT_FTOL_MAX:
+            ap.error(f"--event-ftol must lie in [ftol = {ftol:g}, {EVENT_FTOL_MAX:g}], got {f}")
     rows = []
     for c in a.c:
         for s in range(a.seeds):
