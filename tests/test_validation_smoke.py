@@ -323,3 +323,32 @@ def test_nonaffinity_definitions_smoke(tmp_path):
     assert ok.sum() > 3 and close.mean() > 0.8
     assert np.isfinite(run["loc"]["z_star_drop"])
     assert (tmp_path / "nonaffinity_definitions.png").stat().st_size > 5000
+
+
+def test_bench_solve_variants_solve_the_same_system():
+    # the supernodal variant claims the column solve's order of operations (bit for bit),
+    # the split sums only round-off: both against the package's factor, and A x = b itself
+    import bench_solve
+    import quasistatic as q
+    from quasistatic.solvers import ldl as L
+    from quasistatic.solvers.assembly import HessianAssembler, add_diag
+    from quasistatic.solvers.minimum import reduced_dofs
+    from quasistatic.solvers.precond import fill_ordering
+
+    net = q.make_network(12, 3.3, kappa=1e-3, gamma=0.1, seed=3)
+    m = net.model()
+    dofs, _ = reduced_dofs(m)
+    A = add_diag(HessianAssembler(m, dofs)(m, net.x.ravel(), psd=True), 1e-6)
+    s = L.Symbolic(A, fill_ordering(A)[0])
+    F = L.LDL(A, s)
+    sn, rp, rows, Li = bench_solve.supernodes(s)
+    assert np.array_equal(Li, F.Li) and sn[0] == 0 and sn[-1] == s.n
+    assert np.diff(sn).max() >= 2  # blocks exist, so the block path is exercised
+    b = np.random.default_rng(1).standard_normal(s.n)
+    ref = F.solve(b)
+    assert np.linalg.norm(A @ ref - b) <= 1e-8 * np.linalg.norm(b)
+    y = bench_solve._solve_supernodal(s.n, s.Lp, F.Lx, F.D, s.perm, sn, rp, rows, b,
+                                      np.empty(s.n))
+    assert np.array_equal(y, ref)
+    y = bench_solve._solve_split_sums(s.n, s.Lp, F.Li, F.Lx, F.D, s.perm, b, np.empty(s.n))
+    assert np.allclose(y, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
