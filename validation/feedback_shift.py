@@ -335,10 +335,12 @@ def _w_style(W, W0):
 
 
 def plot(summary, out, est="crossover") -> list[str]:
-    """Four panels for one estimator: Delta z* against gamma per c and W (kappa = 1e-5),
-    Delta z* against c at each strain with more than one c, the kappa dependence (W = 32
-    or the smallest W), and Delta z* against W.  Error bars: +- 1 standard error of the
-    paired differences."""
+    """Six panels for one estimator: (a) Delta z* against gamma per c and W (kappa = 1e-5);
+    (b, c) Delta z* against c at each strain and kappa, for the reference size (W = 32 or
+    the smallest) and the next one; (d) the kappa dependence at the reference size;
+    (e) the shift at the larger size against the reference size's, point by point (the
+    diagonal: no size dependence); (f) z*(0) itself against gamma.  Error bars: +- 1
+    standard error (of the paired differences for the shifts)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -351,15 +353,21 @@ def plot(summary, out, est="crossover") -> list[str]:
         return []
     Ws = sorted({s["W"] for s in S})
     W0 = 32 if 32 in Ws else Ws[0]
+    W1 = next((W for W in Ws if W > W0), None)
     k0 = min(s["kappa"] for s in S)
     name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8.5), layout="constrained")
+    fig, ax = plt.subplots(2, 3, figsize=(15.5, 9), layout="constrained")
     col = {c: plt.cm.coolwarm((c + 50) / 100) for c in CS}
+    gcol = {g: f"C{i}" for i, g in enumerate(GAMMAS)}
+    gmark = {0.05: "v", 0.1: "^", 0.2: "o", 0.3: "s"}
+    kls = {k: ls for k, ls in zip(KAPPAS, ("-", ":"))}
 
-    def eb(a, x, sel, **kw):
-        y = np.array([s[f"{est}_shift"] for s in sel])
-        e = np.nan_to_num(np.array([s[f"{est}_shift_sem"] for s in sel]))
-        a.errorbar(x, y, yerr=e, capsize=3, marker="o", **kw)
+    def eb(a, x, sel, key=None, **kw):
+        key = key or f"{est}_shift"
+        y = np.array([s[key] for s in sel])
+        e = np.nan_to_num(np.array([s[f"{key}_sem"] for s in sel]))
+        kw.setdefault("marker", "o")
+        a.errorbar(x, y, yerr=e, capsize=3, **kw)
 
     # (a) Delta z* against gamma, one curve per (c, W); the larger sizes dashed, open marks
     a = ax[0, 0]
@@ -368,62 +376,99 @@ def plot(summary, out, est="crossover") -> list[str]:
             sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W, k0, c)),
                          key=lambda s: s["gamma"])
             if sel:
-                n = "/".join(str(s[f"{est}_shift_n"]) for s in sel)
+                n = "/".join(f"{s[f'{est}_shift_n']:.0f}" for s in sel)
                 # a small offset per c and W so that the error bars do not hide each other
                 eb(a, [s["gamma"] + 0.003 * c / 50 + 0.004 * (W != W0) for s in sel], sel,
                    color=col.get(c, "k"), ls=_w_style(W, W0)[0], mfc=_w_style(W, W0)[1],
                    label=f"$W = {W}$, $c = {c:g}$ (pairs: {n})")
     a.set_xlabel(LABELS["gamma"])
-    a.set_title(rf"(a) $\kappa = {tex_number(k0)}$", fontsize="medium")
-    # (b) Delta z* against c at fixed gamma
-    a = ax[0, 1]
-    for W in Ws:
-        for g, mk in ((0.2, "o"), (0.3, "s"), (0.1, "^"), (0.05, "v")):
-            for k, ls in ((k0, "-"), (1e-4, ":")):
+    a.set_title(rf"(a) against the strain, $\kappa = {tex_number(k0)}$", fontsize="medium")
+    # (b), (c) Delta z* against c at fixed gamma and kappa, one panel per size
+    for a, W, tag in ((ax[0, 1], W0, "b"), (ax[0, 2], W1, "c")):
+        a.set_title(f"({tag}) against the feedback strength" + (f", $W = {W}$" if W else ""),
+                    fontsize="medium")
+        a.set_xlabel(r"$c$ [$1/\mu$]")
+        if W is None:
+            continue
+        for g in GAMMAS:
+            for k in KAPPAS:
                 sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W, k, g)),
                              key=lambda s: s["c"])
                 if len(sel) > 1 and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
-                    eb(a, [s["c"] for s in sel], sel,
-                       ls=ls if W == W0 else "--", mfc=_w_style(W, W0)[1],
-                       label=rf"$W = {W}$, $\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
-    a.set_xlabel(r"$c$ [$1/\mu$]")
-    a.set_title("(b) against the feedback strength", fontsize="medium")
-    # (c) kappa: Delta z* against gamma at both kappa for c = +-50
+                    eb(a, [s["c"] + (1.0 if k != k0 else 0.0) for s in sel], sel,
+                       color=gcol[g], ls=kls.get(k, "--"), marker=gmark[g],
+                       label=rf"$\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
+    # (d) kappa: Delta z* against gamma at both kappa, every c, the reference size
     a = ax[1, 0]
-    for c in (-50.0, 50.0):
-        for k, ls in ((1e-5, "-"), (1e-4, "--")):
+    for c in sorted({s["c"] for s in S}):
+        for k in KAPPAS:
             sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k, c)),
                          key=lambda s: s["gamma"])
             if sel:
-                eb(a, [s["gamma"] + (0.003 if k > 1e-5 else 0) for s in sel], sel,
-                   color=col[c], ls=ls,
+                eb(a, [s["gamma"] + (0.003 if k != k0 else 0) for s in sel], sel,
+                   color=col.get(c, "k"), ls=kls.get(k, "--"),
+                   mfc=None if k == k0 else "white",
                    label=rf"$c = {c:g}$, $\kappa = {tex_number(k)}$")
     a.set_xlabel(LABELS["gamma"])
-    a.set_title(rf"(c) bending stiffness, $W = {W0}$", fontsize="medium")
-    # (d) finite size: Delta z* against W at each (gamma, kappa) with more than one W
+    a.set_title(rf"(d) bending stiffness, $W = {W0}$", fontsize="medium")
+    # (e) finite size: the larger size's shift against the reference size's
     a = ax[1, 1]
-    for (g, k) in sorted({(s["gamma"], s["kappa"]) for s in S}):
-        for c in sorted({s["c"] for s in S}):
-            sel = sorted((s for s in S if (s["gamma"], s["kappa"], s["c"]) == (g, k, c)),
-                         key=lambda s: s["W"])
-            if len({s["W"] for s in sel}) > 1:
-                eb(a, [s["W"] for s in sel], sel, color=col.get(c, "k"),
-                   label=rf"$c = {c:g}$, $\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
-    a.set_xscale("log", base=2)
-    a.set_xlabel(r"$W$ [$\ell_0$]")
-    a.set_title("(d) system size", fontsize="medium")
-    if not a.lines:
+    a.set_title("(e) system size: each point one (c, gamma, kappa)", fontsize="medium")
+    if W1 is not None:
+        idx = {(s["W"], s["gamma"], s["kappa"], s["c"]): s for s in S}
+        seen = set()
+        for (W, g, k, c), s1 in sorted(idx.items()):
+            s0 = idx.get((W0, g, k, c))
+            if W != W1 or s0 is None:
+                continue
+            seen.add(g)
+            a.errorbar(s0[f"{est}_shift"], s1[f"{est}_shift"],
+                       xerr=np.nan_to_num(s0[f"{est}_shift_sem"]),
+                       yerr=np.nan_to_num(s1[f"{est}_shift_sem"]), capsize=2,
+                       marker=gmark.get(g, "o"), color=col.get(c, "k"), ls="none",
+                       mfc=None if k == k0 else "white")
+        for g in sorted(seen):  # the legend names the strains only (colour: c)
+            a.plot([], [], marker=gmark.get(g, "o"), color="0.4", ls="none",
+                   label=rf"$\gamma = {g:g}$")
+        lim = [min(a.get_xlim()[0], a.get_ylim()[0]), max(a.get_xlim()[1], a.get_ylim()[1])]
+        a.plot(lim, lim, color="0.5", lw=0.8, zorder=0)
+        a.set_xlabel(rf"$\Delta z^*$ at $W = {W0}$")
+        a.set_ylabel(rf"$\Delta z^*$ at $W = {W1}$")
+        a.text(0.97, 0.03, "colour: c; open: $\\kappa = 10^{-4}$", ha="right", va="bottom",
+               transform=a.transAxes, fontsize="small")
+    else:
         a.text(0.5, 0.5, "one size only", ha="center", va="center", transform=a.transAxes)
+    # (f) the reference transition z*(0) against gamma, per size and kappa
+    a = ax[1, 2]
+    Z = [s for s in summary if s["c"] == 0]
+    for W in Ws:
+        for k in KAPPAS:
+            sel = sorted((s for s in Z if (s["W"], s["kappa"]) == (W, k)),
+                         key=lambda s: s["gamma"])
+            if sel:
+                eb(a, [s["gamma"] + 0.004 * (W != W0) for s in sel], sel, key=est,
+                   color="k" if k == k0 else "0.5", ls=_w_style(W, W0)[0],
+                   mfc=_w_style(W, W0)[1],
+                   label=rf"$W = {W}$, $\kappa = {tex_number(k)}$")
+    a.set_xlabel(LABELS["gamma"])
+    a.set_ylabel(r"$z^*(c = 0)$")
+    a.set_title("(f) the reference: z* at c = 0", fontsize="medium")
     for a in ax.flat:
-        a.axhline(0, color="k", lw=0.5)
-        a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
+        if a is ax[1, 2] or a is ax[1, 1]:
+            if a is ax[1, 1] and W1 is not None:
+                a.axhline(0, color="k", lw=0.5)
+                a.axvline(0, color="k", lw=0.5)
+        else:
+            a.axhline(0, color="k", lw=0.5)
+            a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
         if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize="small")
+            a.legend(fontsize="x-small", ncol=2 if len(a.get_legend_handles_labels()[0]) > 6
+                     else 1)
     fig.suptitle(f"feedback shift of the transition, z* by {name}; "
-                 r"mean $\pm$ 1 s.e. of paired differences over realizations",
+                 r"mean $\pm$ 1 s.e. (of paired differences for the shifts) over realizations",
                  fontsize="medium")
     path = os.path.join(out, f"feedback_shift_{est}.png")
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]
 
