@@ -352,3 +352,26 @@ def test_bench_solve_variants_solve_the_same_system():
     assert np.array_equal(y, ref)
     y = bench_solve._solve_split_sums(s.n, s.Lp, F.Li, F.Lx, F.D, s.perm, b, np.empty(s.n))
     assert np.allclose(y, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+
+
+def test_feedback_shift_comparisons_pair_points_that_differ_in_one_parameter():
+    import feedback_shift as fs
+
+    def pt(W, k, c, d, e):
+        return dict(W=W, gamma=0.2, kappa=k, c=c, crossover_shift=d, crossover_shift_sem=e,
+                    crossover_shift_n=3)
+    summ = [pt(32, 1e-5, 0.0, 0.0, 0.0), pt(32, 1e-5, 50.0, 0.10, 0.03),
+            pt(32, 1e-4, 50.0, 0.14, 0.04), pt(64, 1e-5, 50.0, 0.13, 0.0),
+            pt(64, 1e-4, -50.0, -0.2, 0.01)]  # no partner: left out
+    rows = fs.comparisons(summ)
+    by = {r["varied"]: r for r in rows}
+    assert len(rows) == 2 and set(by) == {"kappa", "W"}
+    k = by["kappa"]
+    assert (k["W"], k["kappa"], k["to"]) == (32, 1e-5, 1e-4)
+    assert k["difference"] == pytest.approx(0.04) and k["sem"] == pytest.approx(0.05)
+    assert k["z"] == pytest.approx(0.8)
+    w = by["W"]
+    assert (w["W"], w["to"]) == (32, 64) and w["sem"] == pytest.approx(0.03)
+    assert w["z"] == pytest.approx(1.0)
+    md = fs.comparisons_markdown(rows)
+    assert "kappa = 1e-05, W = 32 -> 64" in md and "| +0.8 |" in md

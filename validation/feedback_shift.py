@@ -304,6 +304,55 @@ def markdown(summary) -> str:
     return "\n".join(lines) + "\n"
 
 
+def comparisons(summary, est="crossover") -> list[dict]:
+    """The shift at two points that differ in kappa only, or in W only (same gamma, c and the
+    other parameter): both shifts, their difference (the second minus the first: larger
+    kappa, larger W) and its standard error, the two errors combined in quadrature, and the
+    difference in those errors.  Quadrature treats the two points as independent: the
+    sizes are, but blocks of one W share their initial networks across kappa, a
+    correlation this error leaves out (of unknown sign)."""
+    S = {(s["W"], s["gamma"], s["kappa"], s["c"]): s for s in summary
+         if s["c"] != 0 and np.isfinite(s[f"{est}_shift"])}
+    out = []
+    for (W, g, k, c), a in sorted(S.items()):
+        for kind, other in (("kappa", [(W, g, k2, c) for k2 in KAPPAS if k2 > k]),
+                            ("W", [(W2, g, k, c) for W2 in sorted({q[0] for q in S})
+                                   if W2 > W])):
+            for key in other:
+                b = S.get(key)
+                if b is None:
+                    continue
+                d = b[f"{est}_shift"] - a[f"{est}_shift"]
+                se = math.hypot(a[f"{est}_shift_sem"], b[f"{est}_shift_sem"])
+                out.append(dict(estimator=est, varied=kind, W=W, gamma=g, kappa=k, c=c,
+                                to=key[0] if kind == "W" else key[2],
+                                shift_a=a[f"{est}_shift"], sem_a=a[f"{est}_shift_sem"],
+                                n_a=a[f"{est}_shift_n"], shift_b=b[f"{est}_shift"],
+                                sem_b=b[f"{est}_shift_sem"], n_b=b[f"{est}_shift_n"],
+                                difference=d, sem=se, z=d / se if se > 0 else math.nan))
+    return out
+
+
+def comparisons_markdown(rows) -> str:
+    """The :func:`comparisons` as markdown, one table per varied parameter."""
+    lines = []
+    for kind, head in (("kappa", "kappa 1e-5 -> 1e-4"), ("W", "W -> larger W")):
+        sel = [r for r in rows if r["varied"] == kind]
+        if not sel:
+            continue
+        lines += [f"| {sel[0]['estimator']}: {head} | gamma | c | Δz* (first) | Δz* (second) "
+                  "| difference | in s.e. |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for r in sel:
+            what = (f"W = {r['W']}" if kind == "kappa" else
+                    f"kappa = {r['kappa']:g}, W = {r['W']} -> {r['to']}")
+            lines.append(f"| {what} | {r['gamma']:g} | {r['c']:g} | "
+                         f"{r['shift_a']:+.3f} ± {r['sem_a']:.3f} ({r['n_a']:.0f}) | "
+                         f"{r['shift_b']:+.3f} ± {r['sem_b']:.3f} ({r['n_b']:.0f}) | "
+                         f"{r['difference']:+.3f} ± {r['sem']:.3f} | {r['z']:+.1f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def write_csv(rows, path):
     cols = list(rows[0]) if rows else []
     with open(path + ".tmp", "w", newline="") as f:
@@ -556,10 +605,16 @@ def main(argv=None) -> int:
     summ = summarize(rows)
     write_csv(rows, os.path.join(a.out, "feedback_shift_realizations.csv"))
     write_csv(summ, os.path.join(a.out, "feedback_shift_summary.csv"))
+    comp = comparisons(summ) + comparisons(summ, "stress_drop")
+    if comp:
+        write_csv(comp, os.path.join(a.out, "feedback_shift_comparisons.csv"))
     with open(os.path.join(a.out, "feedback_shift_tables.md"), "w") as fh:
         fh.write(markdown(summ))
+        fh.write("\n" + comparisons_markdown(comparisons(summ)))
+        fh.write("\n" + comparisons_markdown(comparisons(summ, "stress_drop")))
     files = [os.path.join(a.out, f"feedback_shift_{x}") for x in
-             ("realizations.csv", "summary.csv", "tables.md")]
+             ("realizations.csv", "summary.csv", "tables.md")
+             + (("comparisons.csv",) if comp else ())]
     for e in ("crossover", "stress_drop"):
         files += plot(summ, a.out, e)
     for f in files:
