@@ -315,7 +315,8 @@ def comparisons(summary, est="crossover") -> list[dict]:
          if s["c"] != 0 and np.isfinite(s[f"{est}_shift"])}
     out = []
     for (W, g, k, c), a in sorted(S.items()):
-        for kind, other in (("kappa", [(W, g, k2, c) for k2 in KAPPAS if k2 > k]),
+        for kind, other in (("kappa", [(W, g, k2, c) for k2 in sorted({q[2] for q in S})
+                                       if k2 > k]),
                             ("W", [(W2, g, k, c) for W2 in sorted({q[0] for q in S})
                                    if W2 > W])):
             for key in other:
@@ -439,18 +440,18 @@ def plot(summary, out, est="crossover") -> list[str]:
         a.set_xlabel(r"$c$ [$1/\mu$]")
         if W is None:
             continue
-        for g in GAMMAS:
-            for k in KAPPAS:
+        for g in sorted({s["gamma"] for s in S}):
+            for k in sorted({s["kappa"] for s in S}):
                 sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W, k, g)),
                              key=lambda s: s["c"])
                 if len(sel) > 1 and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
                     eb(a, [s["c"] + (1.0 if k != k0 else 0.0) for s in sel], sel,
-                       color=gcol[g], ls=kls.get(k, "--"), marker=gmark[g],
+                       color=gcol.get(g, "k"), ls=kls.get(k, "--"), marker=gmark.get(g, "o"),
                        label=rf"$\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
     # (d) kappa: Delta z* against gamma at both kappa, every c, the reference size
     a = ax[1, 0]
     for c in sorted({s["c"] for s in S}):
-        for k in KAPPAS:
+        for k in sorted({s["kappa"] for s in S}):
             sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k, c)),
                          key=lambda s: s["gamma"])
             if sel:
@@ -491,7 +492,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     a = ax[1, 2]
     Z = [s for s in summary if s["c"] == 0]
     for W in Ws:
-        for k in KAPPAS:
+        for k in sorted({s["kappa"] for s in Z}):
             sel = sorted((s for s in Z if (s["W"], s["kappa"]) == (W, k)),
                          key=lambda s: s["gamma"])
             if sel:
