@@ -412,6 +412,11 @@ def plot(summary, out, est="crossover") -> list[str]:
     gmark = {0.05: "v", 0.1: "^", 0.2: "o", 0.3: "s"}
     kls = {k: ls for k, ls in zip(KAPPAS, ("-", ":"))}
 
+    def pick(rows, by, **match):
+        """The rows whose fields equal ``match``, sorted by field ``by``."""
+        return sorted((s for s in rows if all(s[f] == v for f, v in match.items())),
+                      key=lambda s: s[by])
+
     def eb(a, x, sel, key=None, **kw):
         key = key or f"{est}_shift"
         y = np.array([s[key] for s in sel])
@@ -423,8 +428,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     a = ax[0, 0]
     for W in Ws:
         for c in sorted({s["c"] for s in S}):
-            sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W, k0, c)),
-                         key=lambda s: s["gamma"])
+            sel = pick(S, "gamma", W=W, kappa=k0, c=c)
             if sel:
                 n = "/".join(f"{s[f'{est}_shift_n']:.0f}" for s in sel)
                 # a small offset per c and W so that the error bars do not hide each other
@@ -442,8 +446,7 @@ def plot(summary, out, est="crossover") -> list[str]:
             continue
         for g in sorted({s["gamma"] for s in S}):
             for k in sorted({s["kappa"] for s in S}):
-                sel = sorted((s for s in S if (s["W"], s["kappa"], s["gamma"]) == (W, k, g)),
-                             key=lambda s: s["c"])
+                sel = pick(S, "c", W=W, kappa=k, gamma=g)
                 if len(sel) > 1 and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
                     eb(a, [s["c"] + (1.0 if k != k0 else 0.0) for s in sel], sel,
                        color=gcol.get(g, "k"), ls=kls.get(k, "--"), marker=gmark.get(g, "o"),
@@ -452,8 +455,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     a = ax[1, 0]
     for c in sorted({s["c"] for s in S}):
         for k in sorted({s["kappa"] for s in S}):
-            sel = sorted((s for s in S if (s["W"], s["kappa"], s["c"]) == (W0, k, c)),
-                         key=lambda s: s["gamma"])
+            sel = pick(S, "gamma", W=W0, kappa=k, c=c)
             if sel:
                 eb(a, [s["gamma"] + (0.003 if k != k0 else 0) for s in sel], sel,
                    color=col.get(c, "k"), ls=kls.get(k, "--"),
@@ -465,11 +467,12 @@ def plot(summary, out, est="crossover") -> list[str]:
     a = ax[1, 1]
     a.set_title("(e) system size: each point one (c, gamma, kappa)", fontsize="medium")
     if W1 is not None:
-        idx = {(s["W"], s["gamma"], s["kappa"], s["c"]): s for s in S}
+        ref = {(s["gamma"], s["kappa"], s["c"]): s for s in S if s["W"] == W0}
         seen = set()
-        for (W, g, k, c), s1 in sorted(idx.items()):
-            s0 = idx.get((W0, g, k, c))
-            if W != W1 or s0 is None:
+        for s1 in S:
+            g, k, c = s1["gamma"], s1["kappa"], s1["c"]
+            s0 = ref.get((g, k, c))
+            if s1["W"] != W1 or s0 is None:
                 continue
             seen.add(g)
             a.errorbar(s0[f"{est}_shift"], s1[f"{est}_shift"],
@@ -482,6 +485,8 @@ def plot(summary, out, est="crossover") -> list[str]:
                    label=rf"$\gamma = {g:g}$")
         lim = [min(a.get_xlim()[0], a.get_ylim()[0]), max(a.get_xlim()[1], a.get_ylim()[1])]
         a.plot(lim, lim, color="0.5", lw=0.8, zorder=0)
+        a.axhline(0, color="k", lw=0.5)
+        a.axvline(0, color="k", lw=0.5)
         a.set_xlabel(rf"$\Delta z^*$ at $W = {W0}$")
         a.set_ylabel(rf"$\Delta z^*$ at $W = {W1}$")
         a.text(0.97, 0.03, "colour: c; open: $\\kappa = 10^{-4}$", ha="right", va="bottom",
@@ -493,8 +498,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     Z = [s for s in summary if s["c"] == 0]
     for W in Ws:
         for k in sorted({s["kappa"] for s in Z}):
-            sel = sorted((s for s in Z if (s["W"], s["kappa"]) == (W, k)),
-                         key=lambda s: s["gamma"])
+            sel = pick(Z, "gamma", W=W, kappa=k)
             if sel:
                 eb(a, [s["gamma"] + 0.004 * (W != W0) for s in sel], sel, key=est,
                    color="k" if k == k0 else "0.5", ls=_w_style(W, W0)[0],
@@ -503,14 +507,10 @@ def plot(summary, out, est="crossover") -> list[str]:
     a.set_xlabel(LABELS["gamma"])
     a.set_ylabel(r"$z^*(c = 0)$")
     a.set_title("(f) the reference: z* at c = 0", fontsize="medium")
+    for a in (ax[0, 0], ax[0, 1], ax[0, 2], ax[1, 0]):  # the panels of Delta z* itself
+        a.axhline(0, color="k", lw=0.5)
+        a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
     for a in ax.flat:
-        if a is ax[1, 2] or a is ax[1, 1]:
-            if a is ax[1, 1] and W1 is not None:
-                a.axhline(0, color="k", lw=0.5)
-                a.axvline(0, color="k", lw=0.5)
-        else:
-            a.axhline(0, color="k", lw=0.5)
-            a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize="x-small", ncol=2 if len(a.get_legend_handles_labels()[0]) > 6
                      else 1)
@@ -606,13 +606,14 @@ def main(argv=None) -> int:
     summ = summarize(rows)
     write_csv(rows, os.path.join(a.out, "feedback_shift_realizations.csv"))
     write_csv(summ, os.path.join(a.out, "feedback_shift_summary.csv"))
-    comp = comparisons(summ) + comparisons(summ, "stress_drop")
+    comp_by = {e: comparisons(summ, e) for e in ("crossover", "stress_drop")}
+    comp = comp_by["crossover"] + comp_by["stress_drop"]
     if comp:
         write_csv(comp, os.path.join(a.out, "feedback_shift_comparisons.csv"))
     with open(os.path.join(a.out, "feedback_shift_tables.md"), "w") as fh:
         fh.write(markdown(summ))
-        fh.write("\n" + comparisons_markdown(comparisons(summ)))
-        fh.write("\n" + comparisons_markdown(comparisons(summ, "stress_drop")))
+        for rows_e in comp_by.values():
+            fh.write("\n" + comparisons_markdown(rows_e))
     files = [os.path.join(a.out, f"feedback_shift_{x}") for x in
              ("realizations.csv", "summary.csv", "tables.md")
              + (("comparisons.csv",) if comp else ())]
