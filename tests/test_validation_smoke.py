@@ -375,3 +375,34 @@ def test_feedback_shift_comparisons_pair_points_that_differ_in_one_parameter():
     assert w["z"] == pytest.approx(1.0)
     md = fs.comparisons_markdown(rows)
     assert "kappa = 1e-05, W = 32 -> 64" in md and "| +0.8 |" in md
+
+
+def test_step_budget_counts_the_steps_each_rule_would_save():
+    # two relaxations (the cold start 0 is left out): the savings are counted by hand
+    import step_budget as sb
+    rows = [(0, 1, 1e-1, 5.0, 9.0)]  # cold start: ignored
+    # relaxation 1: force falls below 1e-6 at its 2nd step, rises, ends at 1e-10;
+    # E_end = 1: the remaining drop is 1e-3, 1e-5, 1e-7, 0 -> below 1e-6 |E_end| from step 3
+    f1 = [1e-3, 1e-7, 1e-5, 1e-10]
+    E1 = [1 + 1e-3, 1 + 1e-5, 1 + 1e-7, 1.0]
+    rows += [(1, i + 1, f, E, 1.0) for i, (f, E) in enumerate(zip(f1, E1))]
+    # relaxation 2: monotone, two steps
+    rows += [(2, 1, 1e-5, 2.0 + 1e-2, 2.0), (2, 2, 1e-11, 2.0, 2.0)]
+    out = {(r["rule"][:6], r["level"]): r for r in sb.budget(np.array(rows, float))}
+    assert all(r["steps"] == 6 and r["cpu_s"] == 8.0 for r in out.values())
+    # max|f| <= 1e-6: relaxation 1 stops after its 2nd step (2 saved), relaxation 2 at its last
+    assert out[("max|f|", 1e-6)]["steps_saved"] == 2
+    assert out[("max|f|", 1e-4)]["steps_saved"] == 2 + 1
+    assert out[("max|f|", 1e-9)]["steps_saved"] == 0
+    # oracle, r = 1e-6: relaxation 1 could stop after step 3 (1 saved); relaxation 2 only at the end
+    assert out[("oracle", 1e-6)]["steps_saved"] == 1
+    assert out[("oracle", 1e-4)]["steps_saved"] == 2
+    assert out[("oracle", 1e-12)]["steps_saved"] == 0
+    assert out[("oracle", 1e-4)]["cpu_saved"] == 2.0
+
+
+def test_step_budget_smoke(capsys):
+    import step_budget as sb
+    sb.main(["--W", "8", "--c", "-50", "--max-events", "20"])
+    text = capsys.readouterr().out
+    assert "oracle" in text and "max|f| <= F" in text
