@@ -10,7 +10,8 @@ Every subcommand has ``--help``.  Exit codes (docs/usage.md): 0 success, 1 relax
 converged (``relax``), 2 bad input (refused before any work, nothing written), 3 a relaxation
 failed during a run, 5 an I/O error during the work (``sweep``: 1 some runs failed, 4 some
 left to do), 130 stopped by SIGINT (Ctrl-C), 143 by SIGTERM (the current event was finished
-and the rows saved; the message says how to continue).
+and the rows saved; the message says how to continue; `shear`: the strain steps done are in
+the file, status "interrupted: ...").
 """
 from __future__ import annotations
 
@@ -313,8 +314,19 @@ def cmd_shear(args) -> int:
     gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
     check_output_path(args.out, "out")
     _check_figs(args)
-    with WriterLock(args.out, "out"):  # one writer per file, for the whole protocol
-        return _shear_locked(args, gammas)
+    # one writer per file, for the whole protocol (shareable: shear()/deform() take it again)
+    with WriterLock(args.out, "out", shareable=True):
+        try:
+            return _shear_locked(args, gammas)
+        except KeyboardInterrupt as exc:
+            from .shear import ProtocolInterrupted
+
+            if not isinstance(exc, ProtocolInterrupted):
+                raise
+            print(f"quasistatic shear: stopped by {exc.signal} after strain {exc.strain:.6g};"
+                  f" {exc.path} holds its {exc.n_rows} steps; a shear "
+                  f"protocol is not resumed: run it again to complete it", file=sys.stderr)
+            return 128 + exc.signum
 
 
 def _shear_locked(args, gammas) -> int:

@@ -152,13 +152,15 @@ def _checked_path(points, pmin, pmax, steps_per_decade, check, name, on_fail, re
 
 
 def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, refine_factor,
-                  max_refine, callback):
+                  max_refine, callback, stop=None, checkpoint=None):
     """Step along ``points`` (strains, increasing); where the modulus ``row[key]`` changes by
     more than ``refine_factor`` (or changes sign) between accepted steps, redo the step in two
     halves (``midpoint(lo, hi)``, then ``hi``) from the previous accepted state, up to
     ``max_refine`` halvings per step.  ``step(p) -> row`` (``row[at]`` is its strain),
-    ``save(row) -> state`` after a step is accepted, ``restore(prev_row, state)``.
-    Shared by :func:`shear` and :func:`deform`.  Returns ``(rows, n_refined)``."""
+    ``save(row) -> state`` after a step is accepted, ``restore(prev_row, state)``;
+    ``checkpoint(rows, n_refined)`` after every accepted step, and ``stop()`` true ends the
+    path there (a stop request).  Shared by :func:`shear` and :func:`deform`.  Returns
+    ``(rows, n_refined, stopped)``."""
     def changed_fast(a, b):
         Ka, Kb = a[key], b[key]
         if Ka <= 0 or Kb <= 0:
@@ -178,12 +180,104 @@ def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, ref
             continue
         rows.append(row)
         prev, prev_state = row, save(row)
+        if checkpoint is not None:
+            checkpoint(rows, n_refined)
         if callback is not None:
             try:
                 callback(dict(row))
             except StopIteration:
                 break
-    return rows, n_refined
+        if stop is not None and stop() and queue:
+            return rows, n_refined, True
+    return rows, n_refined, False
+
+
+class ProtocolInterrupted(KeyboardInterrupt):
+    """:func:`shear` or :func:`deform` with ``out`` stopped by SIGINT or SIGTERM after a
+    strain step; the steps done are in the file (``status = "interrupted: ..."``).
+
+    A :class:`KeyboardInterrupt`, so code that handles Ctrl-C handles it.  Attributes:
+    ``signal`` (name), ``signum``, ``strain`` (the last strain done), ``path``, ``n_rows``
+    (rows in the file).  A shear protocol is not resumed: run it again (the default schedule
+    takes ~10 CPU s at W = 32 and ~2.5 CPU min at W = 64 here, docs/usage.md).
+    """
+
+    def __init__(self, signum, strain, path, n_rows):
+        import signal
+
+        self.signum = int(signum)
+        self.signal = signal.Signals(signum).name
+        self.strain, self.path, self.n_rows = float(strain), path, int(n_rows)
+        super().__init__(f"interrupted by {self.signal} after strain {self.strain:.6g}; "
+                         f"{path!r} holds its {self.n_rows} steps")
+
+    def __reduce__(self):
+        return type(self), (self.signum, self.strain, self.path, self.n_rows)
+
+
+class _Output:
+    """The HDF5 file of a shear / deform protocol while it runs: the writer lock from the
+    start (before any work), the records so far after every accepted step (atomically, with
+    ``status = "running"``; a killed protocol keeps its steps), and SIGINT / SIGTERM turned
+    into a stop after the current step (:mod:`quasistatic.signals`).  ``out = None``: none of
+    it."""
+
+    def __init__(self, out, options, dtype, at, mode=None):
+        from .io import WriterLock, check_output_path
+
+        self.path = None if out is None else check_output_path(out, "out")
+        self.options, self.dtype, self.at, self.mode = options, dtype, at, mode
+        self.lock = None if out is None else WriterLock(self.path, "out")
+        self.sig = {"signum": None, "t": 0.0}
+
+    def signals(self):
+        import os
+        import signal
+
+        from .signals import two_stage_signals
+
+        def on_first(signum):
+            os.write(2, (f"\nquasistatic: {signal.Signals(signum).name} received: finishing "
+                         f"the current strain step and saving (send it again to stop at once)"
+                         f"\n").encode())
+
+        return two_stage_signals(self.path is not None, on_first=on_first, box=self.sig)
+
+    def stop_requested(self) -> bool:
+        return self.sig["signum"] is not None
+
+    def result(self, rows, net, timings, n_refined):
+        rec = np.zeros(len(rows), dtype=self.dtype)
+        for k in self.dtype.names:
+            rec[k] = [r.get(k, np.nan) for r in rows]
+        res = ShearResult(rec, net, timings, n_refined)
+        if self.mode is not None:
+            res.mode = self.mode
+        return res
+
+    def write(self, res, status):
+        if self.path is None:
+            return
+        from .io import write_shear
+
+        write_shear(self.path, res, {**self.options, "status": status})
+
+    def finish(self, rows, net, timings, n_refined, stopped):
+        """The result; written as finished, or as interrupted (then ProtocolInterrupted)."""
+        import signal
+
+        res = self.result(rows, net, timings, n_refined)
+        if not stopped:
+            self.write(res, "finished")
+            return res
+        last = float(rows[-1][self.at]) if rows else math.nan
+        name = signal.Signals(self.sig["signum"]).name
+        self.write(res, f"interrupted: {name} after strain {last:.6g}")
+        raise ProtocolInterrupted(self.sig["signum"], last, self.path, len(rows))
+
+    def close(self):
+        if self.lock is not None:
+            self.lock.release()
 
 
 def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10,
@@ -201,16 +295,37 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     ftol, method, preconditioner : passed to :func:`quasistatic.solvers.relax`
     on_fail : "raise" or "flag" for a relaxation that does not converge
     callback : ``callback(row)`` per step; StopIteration ends the protocol
-    out : optional HDF5 path for the records (same conventions as severing runs)
+    out : optional HDF5 path for the records (same conventions as severing runs: one writer,
+        ``<out>.lock``, refused at once if another holds it; rewritten atomically after every
+        accepted step with ``status = "running"``, at the end ``"finished"``, after a stop
+        request ``"interrupted: SIGTERM after strain ..."``)
 
     Returns
     -------
     ShearResult
-    """
-    from .solvers import relax
 
+    Raises
+    ------
+    ProtocolInterrupted : with ``out``, SIGINT or SIGTERM stopped the protocol after a step
+        (a second signal stops it at once); the file holds the steps done.
+    """
     gammas = _checked_path(gammas, gamma_min, gamma_max, steps_per_decade,
                            lambda g: check_params(gamma=g), "gammas", on_fail, refine_factor)
+    output = _Output(out, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
+                               ftol=ftol, method=method, preconditioner=preconditioner),
+                     SHEAR_DTYPE, "gamma")
+    try:
+        with output.signals():
+            return _shear(net, gammas, refine, refine_factor, max_refine, ftol, method,
+                          preconditioner, on_fail, callback, output)
+    finally:
+        output.close()
+
+
+def _shear(net, gammas, refine, refine_factor, max_refine, ftol, method, preconditioner,
+           on_fail, callback, output) -> ShearResult:
+    from .solvers import relax
+
     net = net.copy()
     X = net.lattice.X
     state = None
@@ -244,20 +359,15 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     def restore(prev, prev_x):
         net.x, net.gamma = prev_x.copy(), prev["gamma"]
 
-    rows, n_refined = _refined_path(
+    def checkpoint(rows, n_refined):
+        output.write(output.result(rows, net, timings, n_refined), "running")
+
+    rows, n_refined, stopped = _refined_path(
         gammas, step, key="K", at="gamma", save=lambda row: net.x.copy(), restore=restore,
         midpoint=lambda lo, hi: math.sqrt(lo * hi), refine=refine, refine_factor=refine_factor,
-        max_refine=max_refine, callback=callback)
-    rec = np.zeros(len(rows), dtype=SHEAR_DTYPE)
-    for k in SHEAR_DTYPE.names:
-        rec[k] = [r.get(k, np.nan) for r in rows]
-    result = ShearResult(rec, net, timings, n_refined)
-    if out is not None:
-        from .io import write_shear
-
-        write_shear(out, result, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
-                                      ftol=ftol, method=method, preconditioner=preconditioner))
-    return result
+        max_refine=max_refine, callback=callback, stop=output.stop_requested,
+        checkpoint=checkpoint if output.path is not None else None)
+    return output.finish(rows, net, timings, n_refined, stopped)
 
 
 # ---------------------------------------------------------------------------------------
@@ -310,15 +420,30 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
     stretch at every strain (:func:`deformation.relax_transverse`), warm-started by the
     previous step's ``d lam/d eps``.
 
-    Returns a :class:`ShearResult` whose records have :data:`MODE_DTYPE`.
+    Returns a :class:`ShearResult` whose records have :data:`MODE_DTYPE`; ``out`` and the
+    signals as in :func:`shear` (:class:`ProtocolInterrupted`).
     """
-    from .deformation import (check_mode, check_strain, deformation_gradient, mode_response,
-                              mode_stress, relax_transverse)
-    from .solvers import relax
+    from .deformation import check_mode, check_strain
 
     check_mode(mode)
     strains = _checked_path(strains, strain_min, strain_max, steps_per_decade,
                             lambda e: check_strain(mode, e), "strains", on_fail, refine_factor)
+    output = _Output(out, dict(mode=mode, strain_min=float(strains[0]),
+                               strain_max=float(strains[-1]), ftol=ftol, method=method,
+                               preconditioner=preconditioner), MODE_DTYPE, "strain", mode=mode)
+    try:
+        with output.signals():
+            return _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
+                           preconditioner, on_fail, callback, output)
+    finally:
+        output.close()
+
+
+def _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
+            preconditioner, on_fail, callback, output) -> ShearResult:
+    from .deformation import deformation_gradient, mode_response, mode_stress, relax_transverse
+    from .solvers import relax
+
     net = net.copy()
     if net.F is None:
         net.set_deformation(net.F_matrix, affine=False)  # the same box, as a general one
@@ -395,22 +520,15 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
         net.gamma = float(net.F[0, 1])
         trend.update(state[2])
 
-    rows, n_refined = _refined_path(
+    def checkpoint(rows, n_refined):
+        output.write(output.result(rows, net, timings, n_refined), "running")
+
+    rows, n_refined, stopped = _refined_path(
         strains, step_row, key="modulus", at="strain", save=save, restore=restore,
         midpoint=lambda lo, hi: math.sqrt(lo * hi) if lo > 0 and hi > 0 else 0.5 * (lo + hi),
-        refine=refine, refine_factor=refine_factor, max_refine=max_refine, callback=callback)
-    rec = np.zeros(len(rows), dtype=MODE_DTYPE)
-    for k in MODE_DTYPE.names:
-        rec[k] = [r.get(k, np.nan) for r in rows]
-    result = ShearResult(rec, net, timings, n_refined)
-    result.mode = mode
-    if out is not None:
-        from .io import write_shear
-
-        write_shear(out, result, dict(mode=mode, strain_min=float(strains[0]),
-                                      strain_max=float(strains[-1]), ftol=ftol, method=method,
-                                      preconditioner=preconditioner))
-    return result
+        refine=refine, refine_factor=refine_factor, max_refine=max_refine, callback=callback,
+        stop=output.stop_requested, checkpoint=checkpoint if output.path is not None else None)
+    return output.finish(rows, net, timings, n_refined, stopped)
 
 
 # ---------------------------------------------------------------------------------------

@@ -72,3 +72,27 @@ def test_help_for_every_command():
     for c in ("sever", "relax", "shear", "export", "plot", "sweep", "info"):
         r = cli(c, "--help")
         assert r.returncode == 0 and "usage" in r.stdout
+
+
+def test_shear_cli_sigterm_keeps_the_steps_and_exits_143(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "s.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "quasistatic.cli", "shear", "--W", "32",
+                             "--z", "3.6", "--kappa", "1e-4", "--gamma-min", "0.001",
+                             "--steps-per-decade", "40", "--no-plot", "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not out.exists() and proc.poll() is None and time.time() - t0 < 120:
+        time.sleep(0.05)  # the first checkpoint: one step done
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err and "stopped by SIGTERM after strain" in err
+    d = qs.io.read_shear(out)
+    assert d["params"]["status"].startswith("interrupted: SIGTERM after strain")
+    n = len(d["records"])
+    assert 1 <= n < 121 and f"holds its {n} steps" in err
+    assert not list(tmp_path.glob("*.lock")) and not list(tmp_path.glob("*.tmp"))

@@ -81,3 +81,95 @@ def test_shear_protocol_in_a_sweep(tmp_path):
     assert s["axis"] == "gamma" and s["K"]["mean"].shape[0] == 2
     # the denser network is the stiffer one at the largest strain
     assert np.nanmean(s["K"]["mean"][1, -2:]) > np.nanmean(s["K"]["mean"][0, -2:])
+
+
+# ---------------------------------------------------------------------------------------
+# the output file while the protocol runs: one writer, a checkpoint per step, signals
+# ---------------------------------------------------------------------------------------
+def _small():
+    return qs.make_network(8, 4.0, kappa=1e-3, gamma=0.0, seed=3)
+
+
+@pytest.mark.parametrize("mode", ["shear", "pure"])
+def test_protocol_file_holds_every_accepted_step_while_it_runs(tmp_path, mode):
+    from quasistatic.io import read_shear
+    from quasistatic.shear import deform
+
+    out = tmp_path / "s.h5"
+    seen = []
+
+    def cb(row):  # called after the step's checkpoint
+        d = read_shear(out)
+        seen.append((len(d["records"]), d["params"]["status"]))
+
+    kw = dict(refine=False, callback=cb, out=str(out))
+    res = (shear(_small(), [0.01, 0.02, 0.04], **kw) if mode == "shear"
+           else deform(_small(), "pure", [0.01, 0.02, 0.04], **kw))
+    assert seen == [(1, "running"), (2, "running"), (3, "running")]
+    d = read_shear(out)
+    assert d["params"]["status"] == "finished" and len(d["records"]) == 3
+    for k in res.records.dtype.names:  # (NaN where a column does not apply to the mode)
+        assert np.array_equal(d["records"][k], res.records[k],
+                              equal_nan=res.records[k].dtype.kind == "f"), k
+    assert not [f for f in tmp_path.iterdir() if f.name.endswith((".tmp", ".lock"))]
+
+
+@pytest.mark.parametrize("mode", ["shear", "pure"])
+def test_sigterm_stops_the_protocol_after_its_step_and_keeps_the_steps(tmp_path, mode):
+    import os
+    import signal
+
+    from quasistatic.io import read_shear
+    from quasistatic.shear import ProtocolInterrupted, deform
+
+    out = tmp_path / "s.h5"
+    before = signal.getsignal(signal.SIGTERM)
+
+    def cb(row):
+        if len(seen) == 1:  # during the second step's callback: as if a batch system stopped us
+            os.kill(os.getpid(), signal.SIGTERM)
+        seen.append(row)
+
+    seen = []
+    strains = [0.01, 0.02, 0.04, 0.08]
+    with pytest.raises(ProtocolInterrupted) as e:
+        if mode == "shear":
+            shear(_small(), strains, refine=False, callback=cb, out=str(out))
+        else:
+            deform(_small(), "pure", strains, refine=False, callback=cb, out=str(out))
+    assert (e.value.signal, e.value.strain, e.value.n_rows) == ("SIGTERM", 0.02, 2)
+    assert isinstance(e.value, KeyboardInterrupt)
+    d = read_shear(out)
+    assert d["params"]["status"] == "interrupted: SIGTERM after strain 0.02"
+    assert len(d["records"]) == 2 and len(seen) == 2
+    # the steps kept are those of the uninterrupted protocol
+    full = (shear(_small(), strains, refine=False) if mode == "shear"
+            else deform(_small(), "pure", strains, refine=False))
+    for k in ("sigma_xy", "H_total", "nonaffinity"):
+        assert np.array_equal(d["records"][k], full.records[k][:2])
+    assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
+    assert not [f for f in tmp_path.iterdir() if f.name.endswith((".tmp", ".lock"))]
+
+
+def test_protocol_interrupted_pickles():
+    import pickle
+
+    from quasistatic.shear import ProtocolInterrupted
+
+    e = pickle.loads(pickle.dumps(ProtocolInterrupted(15, 0.02, "s.h5", 2)))
+    assert (e.signum, e.strain, e.path, e.n_rows) == (15, 0.02, "s.h5", 2)
+
+
+def test_a_held_output_file_is_refused_before_any_work(tmp_path):
+    from quasistatic.io import WriterLock
+
+    out = tmp_path / "s.h5"
+    calls = []
+    with WriterLock(str(out)):
+        with pytest.raises(ValueError, match="out: .* already being written"):
+            shear(_small(), [0.01, 0.02], callback=calls.append, out=str(out))
+    assert calls == [] and not out.exists()
+    # and a bad path before any work too
+    with pytest.raises(ValueError, match="out: directory"):
+        shear(_small(), [0.01], callback=calls.append, out=str(tmp_path / "no" / "s.h5"))
+    assert calls == []
