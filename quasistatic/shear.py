@@ -229,6 +229,7 @@ class _Output:
         self.options, self.dtype, self.at, self.mode = options, dtype, at, mode
         self.lock = None if out is None else WriterLock(self.path, "out")
         self.sig = {"signum": None, "t": 0.0}
+        self.last = None  # the result last written
 
     def signals(self):
         import os
@@ -261,6 +262,16 @@ class _Output:
         from .io import write_shear
 
         write_shear(self.path, res, {**self.options, "status": status})
+        self.last = res
+
+    def failed(self, exc):
+        """A step raised (a relaxation that failed with ``on_fail="raise"``, an I/O error):
+        the steps written so far are kept, with ``status = "failed: ..."``."""
+        if self.path is not None and self.last is not None:
+            try:
+                self.write(self.last, f"failed: {type(exc).__name__}: {exc}")
+            except OSError:
+                pass  # the disk that failed the step may fail this too: the last file stays
 
     def finish(self, rows, net, timings, n_refined, stopped):
         """The result; written as finished, or as interrupted (then ProtocolInterrupted)."""
@@ -298,7 +309,7 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     out : optional HDF5 path for the records (same conventions as severing runs: one writer,
         ``<out>.lock``, refused at once if another holds it; rewritten atomically after every
         accepted step with ``status = "running"``, at the end ``"finished"``, after a stop
-        request ``"interrupted: SIGTERM after strain ..."``)
+        request ``"interrupted: SIGTERM after strain ..."``, after an error ``"failed: ..."``)
 
     Returns
     -------
@@ -318,6 +329,9 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
         with output.signals():
             return _shear(net, gammas, refine, refine_factor, max_refine, ftol, method,
                           preconditioner, on_fail, callback, output)
+    except Exception as exc:
+        output.failed(exc)
+        raise
     finally:
         output.close()
 
@@ -435,6 +449,9 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
         with output.signals():
             return _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
                            preconditioner, on_fail, callback, output)
+    except Exception as exc:
+        output.failed(exc)
+        raise
     finally:
         output.close()
 

@@ -173,3 +173,20 @@ def test_a_held_output_file_is_refused_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="out: directory"):
         shear(_small(), [0.01], callback=calls.append, out=str(tmp_path / "no" / "s.h5"))
     assert calls == []
+
+
+def test_a_protocol_that_raises_keeps_its_steps_marked_failed(tmp_path):
+    from quasistatic.io import read_shear
+
+    out = tmp_path / "s.h5"
+
+    def cb(row):  # stands for anything that raises during a step (a failed relaxation, I/O)
+        if row["gamma"] >= 0.02:
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        shear(_small(), [0.01, 0.02, 0.04], refine=False, callback=cb, out=str(out))
+    d = read_shear(out)
+    assert d["params"]["status"] == "failed: RuntimeError: boom"
+    assert list(d["records"]["gamma"]) == [0.01, 0.02]
+    assert not [f for f in tmp_path.iterdir() if f.name.endswith((".tmp", ".lock"))]
