@@ -17,7 +17,9 @@ CPU time since the previous step.  Reported per case:
   can stop earlier than that point with a relative energy error below r, so this is an upper
   bound on what any energy-stagnation criterion saves at that accuracy.
 
-The energies are the solver's own (term-wise sums, as the acceptance test uses).  A relaxation
+The energies are the model's total energy at each accepted step, as the solver's callback
+reports it (a float64 sum over ~10^4 terms: its rounding, typically ~1e-14 relative, can
+reach ~1e-12 at worst, so the r = 1e-12 column is at the edge of what it resolves).  A relaxation
 stopped with an energy error dE leaves the tensions uncertain by up to about
 sqrt(2 mu dE) (a quadratic energy, stretching only), which is what c multiplies in the rates.
 """
