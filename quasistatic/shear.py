@@ -17,6 +17,8 @@ differential nonaffinity ``Gamma_diff = <|dx/dgamma - Y ex - <.>|^2>``.
 from __future__ import annotations
 
 import math
+import os
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -203,8 +205,6 @@ class ProtocolInterrupted(KeyboardInterrupt):
     """
 
     def __init__(self, signum, strain, path, n_rows):
-        import signal
-
         self.signum = int(signum)
         self.signal = signal.Signals(signum).name
         self.strain, self.path, self.n_rows = float(strain), path, int(n_rows)
@@ -232,9 +232,6 @@ class _Output:
         self.last = None  # the result last written
 
     def signals(self):
-        import os
-        import signal
-
         from .signals import two_stage_signals
 
         def on_first(signum):
@@ -244,8 +241,28 @@ class _Output:
 
         return two_stage_signals(self.path is not None, on_first=on_first, box=self.sig)
 
+    def run(self, body, *args):
+        """``body(*args, self)`` with the signals installed; a step that raises leaves the
+        file as ``failed: ...``; the lock is released in every case."""
+        try:
+            with self.signals():
+                return body(*args, self)
+        except Exception as exc:
+            self.failed(exc)
+            raise
+        finally:
+            self.close()
+
     def stop_requested(self) -> bool:
         return self.sig["signum"] is not None
+
+    def checkpointer(self, net, timings):
+        """The ``checkpoint`` of :func:`_refined_path` (the records so far, ``running``), or
+        None without a file."""
+        if self.path is None:
+            return None
+        return lambda rows, n_refined: self.write(self.result(rows, net, timings, n_refined),
+                                                  "running")
 
     def result(self, rows, net, timings, n_refined):
         rec = np.zeros(len(rows), dtype=self.dtype)
@@ -275,8 +292,6 @@ class _Output:
 
     def finish(self, rows, net, timings, n_refined, stopped):
         """The result; written as finished, or as interrupted (then ProtocolInterrupted)."""
-        import signal
-
         res = self.result(rows, net, timings, n_refined)
         if not stopped:
             self.write(res, "finished")
@@ -325,15 +340,8 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     output = _Output(out, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
                                ftol=ftol, method=method, preconditioner=preconditioner),
                      SHEAR_DTYPE, "gamma")
-    try:
-        with output.signals():
-            return _shear(net, gammas, refine, refine_factor, max_refine, ftol, method,
-                          preconditioner, on_fail, callback, output)
-    except Exception as exc:
-        output.failed(exc)
-        raise
-    finally:
-        output.close()
+    return output.run(_shear, net, gammas, refine, refine_factor, max_refine, ftol, method,
+                      preconditioner, on_fail, callback)
 
 
 def _shear(net, gammas, refine, refine_factor, max_refine, ftol, method, preconditioner,
@@ -373,14 +381,11 @@ def _shear(net, gammas, refine, refine_factor, max_refine, ftol, method, precond
     def restore(prev, prev_x):
         net.x, net.gamma = prev_x.copy(), prev["gamma"]
 
-    def checkpoint(rows, n_refined):
-        output.write(output.result(rows, net, timings, n_refined), "running")
-
     rows, n_refined, stopped = _refined_path(
         gammas, step, key="K", at="gamma", save=lambda row: net.x.copy(), restore=restore,
         midpoint=lambda lo, hi: math.sqrt(lo * hi), refine=refine, refine_factor=refine_factor,
         max_refine=max_refine, callback=callback, stop=output.stop_requested,
-        checkpoint=checkpoint if output.path is not None else None)
+        checkpoint=output.checkpointer(net, timings))
     return output.finish(rows, net, timings, n_refined, stopped)
 
 
@@ -445,15 +450,8 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
     output = _Output(out, dict(mode=mode, strain_min=float(strains[0]),
                                strain_max=float(strains[-1]), ftol=ftol, method=method,
                                preconditioner=preconditioner), MODE_DTYPE, "strain", mode=mode)
-    try:
-        with output.signals():
-            return _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
-                           preconditioner, on_fail, callback, output)
-    except Exception as exc:
-        output.failed(exc)
-        raise
-    finally:
-        output.close()
+    return output.run(_deform, net, mode, strains, refine, refine_factor, max_refine, ftol,
+                      method, preconditioner, on_fail, callback)
 
 
 def _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
@@ -537,14 +535,11 @@ def _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
         net.gamma = float(net.F[0, 1])
         trend.update(state[2])
 
-    def checkpoint(rows, n_refined):
-        output.write(output.result(rows, net, timings, n_refined), "running")
-
     rows, n_refined, stopped = _refined_path(
         strains, step_row, key="modulus", at="strain", save=save, restore=restore,
         midpoint=lambda lo, hi: math.sqrt(lo * hi) if lo > 0 and hi > 0 else 0.5 * (lo + hi),
         refine=refine, refine_factor=refine_factor, max_refine=max_refine, callback=callback,
-        stop=output.stop_requested, checkpoint=checkpoint if output.path is not None else None)
+        stop=output.stop_requested, checkpoint=output.checkpointer(net, timings))
     return output.finish(rows, net, timings, n_refined, stopped)
 
 

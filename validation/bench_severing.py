@@ -146,14 +146,21 @@ def by_z_table(rows):
     return lines
 
 
-def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0):
-    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{event_ftol:g}.h5")
+def scene(W, c, max_events=0, seed=1, local_first=0, event_ftol=0.0):
+    """The ``sever`` keyword arguments of the bench scene (module docstring); also used by
+    ``step_budget.py``."""
     kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag",
               local_first=local_first, event_ftol=event_ftol if c != 0 else 0.0)
     if c == 0 or kw["event_ftol"] > 0:
         kw["record_dz"] = (3.6 - 2.4) / 100
     if max_events:
         kw["max_events"] = max_events
+    return kw
+
+
+def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0):
+    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{event_ftol:g}.h5")
+    kw = scene(W, c, max_events, seed, local_first, event_ftol)
     with _Recorder() as rec:
         t0, c0 = time.perf_counter(), time.process_time()
         res = qs.sever(**kw, out=out, progress=False)

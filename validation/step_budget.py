@@ -35,6 +35,7 @@ import numpy as np
 
 import quasistatic as qs
 import quasistatic.solvers as solvers
+from bench_severing import scene
 
 F_LEVELS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
 R_LEVELS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)
@@ -63,11 +64,7 @@ def run_logged(W, c, max_events=None, seed=1):
         kw["callback"] = cb
         return orig(model, x0, **kw)
 
-    kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag")
-    if c == 0:
-        kw["record_dz"] = (3.6 - 2.4) / 100
-    if max_events:
-        kw["max_events"] = max_events
+    kw = scene(W, c, max_events, seed)
     solvers.relax = logged
     try:
         with tempfile.TemporaryDirectory() as tmp:
