@@ -406,3 +406,27 @@ def test_step_budget_smoke(capsys):
     sb.main(["--W", "8", "--c", "-50", "--max-events", "20"])
     text = capsys.readouterr().out
     assert "oracle" in text and "max|f| <= F" in text
+
+
+def test_bench_alpha_reaches_the_solver_and_keeps_the_default_path():
+    import bench_alpha as ba
+    untouched = ba.run(8, -50, 30, None)
+    default = ba.run(8, -50, 30, ba.DEFAULT_ALPHA)
+    tight = ba.run(8, -50, 30, 0.1)
+    # the explicit default is the solver's own path, step for step
+    assert (default["steps"], default["setups"]) == (untouched["steps"], untouched["setups"])
+    assert default["events"] == untouched["events"] == 30
+    # a much tighter threshold shortens the accepted steps: more of them
+    assert tight["steps"] > default["steps"]
+
+
+def test_bench_alpha_smoke_and_bad_input(capsys):
+    import bench_alpha as ba
+    ba.main(["--W", "8", "--max-events", "10", "--alpha", "1.0"])
+    out = capsys.readouterr().out
+    assert "ratios against alpha = 0.75" in out
+    lines = [ln.split() for ln in out.splitlines() if ln.strip().startswith(("0.75", "1 "))]
+    assert [ln[0] for ln in lines] == ["0.75", "1"] and lines[0][-2:] == ["1.000", "1.000"]
+    with pytest.raises(SystemExit):
+        ba.main(["--alpha", "0"])
+    assert "--alpha must be in (0, 10]" in capsys.readouterr().err

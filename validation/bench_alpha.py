@@ -1,0 +1,94 @@
+"""The geodesic step's acceptance threshold against the step count of severing runs
+(issue 10, docs/performance.md "Session 11").
+
+    python validation/bench_alpha.py --W 32 --c -50 --max-events 200
+    python validation/bench_alpha.py --W 64 --c -50 --max-events 150 --alpha 0.5 0.6 0.75 1.0
+
+The LM phase accepts a step ``p + a/2`` when ``2 |a| / |p| <= alpha`` (0.75 by default,
+:func:`quasistatic.solvers.geodesic.lm_geodesic`).  Each ``--alpha`` runs the bench scene of
+``bench_severing.py`` (z 3.6 -> 2.4, gamma 0.2, kappa 1e-5, seed 1) with that threshold on
+every warm relaxation (the cold start, by kappa continuation, is left as it is) and prints the
+LM steps, factorisations, unconverged relaxations and CPU seconds in the relaxations, with the
+ratios to the default's run of the same invocation.  The steps do not depend on the machine's
+load; the CPU does.  Cost: one bench run per value (W = 32, 200 events: ~25 s each here).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import quasistatic as qs  # noqa: E402
+import quasistatic.solvers as solvers  # noqa: E402
+from bench_severing import scene  # noqa: E402
+
+DEFAULT_ALPHA = 0.75
+
+
+def run(W, c, max_events, alpha, seed=1):
+    """One bench run with ``alpha`` on its warm relaxations (``None``: the solver untouched).
+
+    Returns dict(alpha, events, relaxations, steps, setups, unconverged, relax_cpu_s, cpu_s).
+    """
+    orig = solvers.relax
+    tot = dict(relaxations=0, steps=0, setups=0, unconverged=0, relax_cpu_s=0.0)
+
+    def counted(m, x0, **kw):
+        if alpha is not None and not kw.get("kappa_continuation"):
+            kw["geo_options"] = {**(kw.get("geo_options") or {}), "alpha": alpha}
+        c0 = time.process_time()
+        r = orig(m, x0, **kw)
+        tot["relax_cpu_s"] += time.process_time() - c0
+        tot["relaxations"] += 1
+        tot["steps"] += int(r.nit)
+        tot["setups"] += int(getattr(r, "n_setups", 0))
+        tot["unconverged"] += int(not r.success)
+        return r
+
+    solvers.relax = counted  # the severing driver looks it up at the start of each run
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            c0 = time.process_time()
+            res = qs.sever(**scene(W, c, max_events, seed), out=os.path.join(tmp, "a.h5"),
+                           progress=False)
+            cpu = time.process_time() - c0
+    finally:
+        solvers.relax = orig
+    return dict(alpha=alpha, events=len(res.records) - 1, cpu_s=cpu, **tot)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--W", type=int, default=32)
+    ap.add_argument("--c", type=float, default=-50.0)
+    ap.add_argument("--max-events", type=int, default=200)
+    ap.add_argument("--alpha", type=float, nargs="+", default=[0.5, 0.6, 0.75, 1.0, 1.5])
+    a = ap.parse_args(argv)
+    if a.W < 4:
+        ap.error(f"--W must be >= 4, got {a.W}")
+    if a.max_events < 1:
+        ap.error(f"--max-events must be >= 1, got {a.max_events}")
+    bad = [x for x in a.alpha if not 0.0 < x <= 10.0]
+    if bad:
+        ap.error(f"--alpha must be in (0, 10], got {bad}")
+    values = list(dict.fromkeys([DEFAULT_ALPHA] + list(a.alpha)))  # the reference first
+    rows = [run(a.W, a.c, a.max_events, x) for x in values]
+    ref = rows[0]
+    print(f"W = {a.W}, c = {a.c:g}, first {a.max_events} events of the bench scene; "
+          f"ratios against alpha = {DEFAULT_ALPHA} (the default) in this invocation")
+    print(f"{'alpha':>6} {'events':>6} {'steps':>7} {'setups':>7} {'unconv':>6} "
+          f"{'relax CPU s':>11} {'steps/ref':>9} {'CPU/ref':>8}")
+    for r in sorted(rows, key=lambda r: r["alpha"]):
+        print(f"{r['alpha']:>6g} {r['events']:>6d} {r['steps']:>7d} {r['setups']:>7d} "
+              f"{r['unconverged']:>6d} {r['relax_cpu_s']:>11.1f} "
+              f"{r['steps'] / max(ref['steps'], 1):>9.3f} "
+              f"{r['relax_cpu_s'] / max(ref['relax_cpu_s'], 1e-12):>8.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
