@@ -430,3 +430,28 @@ def test_bench_alpha_smoke_and_bad_input(capsys):
     with pytest.raises(SystemExit):
         ba.main(["--alpha", "0"])
     assert "--alpha must be in (0, 10]" in capsys.readouterr().err
+
+
+def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
+    import feedback_shift as fs
+
+    def row(c, a, b, se, est="crossover", varied="W"):
+        return dict(estimator=est, varied=varied, W=32, to=64, c=c, shift_a=a, shift_b=b,
+                    difference=b - a, sem=se, z=(b - a) / se if se > 0 else math.nan)
+    rows = [row(-50, -0.20, -0.10, 0.05),   # shrinks: z = +2, sign(c) z = -2
+            row(50, 0.10, 0.16, 0.03),      # grows: z = +2, sign(c) z = +2
+            row(20, 0.05, 0.02, 0.03),      # shrinks: z = -1, sign(c) z = -1
+            row(-20, -0.02, -0.01, 0.0),    # no error (one realization): left out
+            row(50, 0.1, 0.2, 0.05, varied="kappa"),  # not a W pair
+            row(50, 0.1, 0.4, 0.1, est="stress_drop")]
+    t = {x["estimator"]: x for x in fs.size_trend(rows)}
+    c = t["crossover"]
+    assert (c["n"], c["larger"]) == (3, 1)
+    assert c["chi2"] == pytest.approx(4 + 4 + 1)
+    assert c["mean_zs"] == pytest.approx(-1 / 3) and c["mean_zs_sem"] == pytest.approx(3 ** -0.5)
+    from scipy import stats
+    assert c["p"] == pytest.approx(stats.chi2.sf(9.0, 3))
+    s = t["stress_drop"]
+    assert (s["n"], s["larger"], s["mean_zs"]) == (1, 1, pytest.approx(3.0))
+    md = fs.size_trend_markdown(fs.size_trend(rows))
+    assert "| crossover | 32 -> 64 | 3 | 9.0" in md and "1 of 3" in md

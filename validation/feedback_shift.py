@@ -354,6 +354,50 @@ def comparisons_markdown(rows) -> str:
     return "\n".join(lines)
 
 
+def size_trend(rows) -> list[dict]:
+    """Whether the shifts grow or shrink with W, over every pair of :func:`comparisons` rows
+    that differ in W only (per estimator and pair of sizes; pairs with an undefined error,
+    e.g. one realization, are left out).
+
+    ``zs = sign(c) * z``: a pair's difference in combined s.e., positive when the shift is
+    larger in magnitude at the larger W.  Returned per group: ``n``, ``chi2`` = sum z^2 and
+    its p-value for ``n`` degrees of freedom (every difference zero), ``larger`` = how many
+    pairs have the larger |shift| at the larger W, and ``mean_zs`` with the standard error
+    ``1 / sqrt(n)`` it would have if the pairs were independent unit normals.  The pairs at
+    one gamma share their c = 0 runs; a fluctuation of z*(0) moves ``zs`` of c < 0 and c > 0
+    the opposite way, so it cancels in ``mean_zs`` rather than adding to it.
+    """
+    from scipy import stats
+
+    groups = {}
+    for r in rows:
+        if r["varied"] != "W" or not (np.isfinite(r["z"]) and r["sem"] > 0):
+            continue
+        groups.setdefault((r["estimator"], r["W"], r["to"]), []).append(r)
+    out = []
+    for (est, W, to), sel in sorted(groups.items()):
+        z = np.array([r["z"] for r in sel], float)
+        zs = np.sign([r["c"] for r in sel]) * z
+        larger = sum(abs(r["shift_b"]) > abs(r["shift_a"]) for r in sel)
+        chi2 = float(np.sum(z ** 2))
+        out.append(dict(estimator=est, W=W, to=to, n=len(sel), chi2=chi2,
+                        p=float(stats.chi2.sf(chi2, len(sel))), larger=int(larger),
+                        mean_zs=float(zs.mean()), mean_zs_sem=1.0 / math.sqrt(len(sel))))
+    return out
+
+
+def size_trend_markdown(trend) -> str:
+    if not trend:
+        return ""
+    lines = [r"| estimator | W | pairs | chi^2 (p) | larger \|shift\| at the larger W | "
+             "mean of sign(c) z |", "| --- | --- | --- | --- | --- | --- |"]
+    for t in trend:
+        lines.append(f"| {t['estimator']} | {t['W']} -> {t['to']} | {t['n']} | "
+                     f"{t['chi2']:.1f} ({t['p']:.2g}) | {t['larger']} of {t['n']} | "
+                     f"{t['mean_zs']:+.2f} ± {t['mean_zs_sem']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_csv(rows, path):
     cols = list(rows[0]) if rows else []
     with open(path + ".tmp", "w", newline="") as f:
@@ -614,6 +658,10 @@ def main(argv=None) -> int:
         fh.write(markdown(summ))
         for rows_e in comp_by.values():
             fh.write("\n" + comparisons_markdown(rows_e))
+        trend = size_trend(comp)
+        if trend:
+            fh.write("\nThe shift against W (section 3i of docs/validation.md):\n\n"
+                     + size_trend_markdown(trend))
     files = [os.path.join(a.out, f"feedback_shift_{x}") for x in
              ("realizations.csv", "summary.csv", "tables.md")
              + (("comparisons.csv",) if comp else ())]
@@ -631,6 +679,10 @@ def main(argv=None) -> int:
               f"{f(s['crossover_shift_unpaired'], s['crossover_shift_unpaired_sem']):>16} "
               f"{f(s['stress_drop'], s['stress_drop_sem']):>15} "
               f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']):>16}")
+    for t in size_trend(comp):
+        print(f"shift against W, {t['estimator']}, W = {t['W']} -> {t['to']}: {t['n']} pairs, "
+              f"chi^2 = {t['chi2']:.1f} (p = {t['p']:.2g}), larger |shift| at W = {t['to']} "
+              f"in {t['larger']}, mean sign(c) z = {t['mean_zs']:+.2f} +- {t['mean_zs_sem']:.2f}")
     return 0
 
 
