@@ -435,13 +435,15 @@ def test_bench_alpha_smoke_and_bad_input(capsys):
 def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
     import feedback_shift as fs
 
-    def row(c, a, b, se, est="crossover", varied="W"):
+    def row(c, a, b, se, est="crossover", varied="W", n_b=3):
         return dict(estimator=est, varied=varied, W=32, to=64, c=c, shift_a=a, shift_b=b,
-                    difference=b - a, sem=se, z=(b - a) / se if se > 0 else math.nan)
+                    n_a=6, n_b=n_b, difference=b - a, sem=se,
+                    z=(b - a) / se if se > 0 else math.nan)
     rows = [row(-50, -0.20, -0.10, 0.05),   # shrinks: z = +2, sign(c) z = -2
             row(50, 0.10, 0.16, 0.03),      # grows: z = +2, sign(c) z = +2
             row(20, 0.05, 0.02, 0.03),      # shrinks: z = -1, sign(c) z = -1
             row(-20, -0.02, -0.01, 0.0),    # no error (one realization): left out
+            row(-20, -0.02, -0.01, 0.01, n_b=2),  # two realizations: left out
             row(50, 0.1, 0.2, 0.05, varied="kappa"),  # not a W pair
             row(50, 0.1, 0.4, 0.1, est="stress_drop")]
     t = {x["estimator"]: x for x in fs.size_trend(rows)}

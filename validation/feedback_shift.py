@@ -354,10 +354,11 @@ def comparisons_markdown(rows) -> str:
     return "\n".join(lines)
 
 
-def size_trend(rows) -> list[dict]:
+def size_trend(rows, min_n=3) -> list[dict]:
     """Whether the shifts grow or shrink with W, over every pair of :func:`comparisons` rows
-    that differ in W only (per estimator and pair of sizes; pairs with an undefined error,
-    e.g. one realization, are left out).
+    that differ in W only (per estimator and pair of sizes), each shift from at least
+    ``min_n`` pairs of realizations (a standard error from two is itself uncertain by ~70 %
+    and would weigh the pair arbitrarily).
 
     ``zs = sign(c) * z``: a pair's difference in combined s.e., positive when the shift is
     larger in magnitude at the larger W.  Returned per group: ``n``, ``chi2`` = sum z^2 and
@@ -371,7 +372,8 @@ def size_trend(rows) -> list[dict]:
 
     groups = {}
     for r in rows:
-        if r["varied"] != "W" or not (np.isfinite(r["z"]) and r["sem"] > 0):
+        if (r["varied"] != "W" or not (np.isfinite(r["z"]) and r["sem"] > 0)
+                or min(r["n_a"], r["n_b"]) < min_n):
             continue
         groups.setdefault((r["estimator"], r["W"], r["to"]), []).append(r)
     out = []
