@@ -200,6 +200,33 @@ def test_paired_sweep_runs_whole_realizations_first(tmp_path):
         (0, -2.0), (0, 0.0), (1, 0.0), (2, 0.0)]
 
 
+def test_realizations_run_a_slice_with_the_whole_sweeps_seeds(tmp_path):
+    # realizations (1, None) of a 3-realization sweep: 1 and 2 run, 0 stays pending; the
+    # runs are those of the full sweep (same names, same seeds, same first record)
+    spec = dict(seed=5, n_seeds=3, paired=["c"],
+                grid=dict(W=8, z0=4.0, gamma=0.2, kappa=1e-3, c=[0.0, -2.0]),
+                options=dict(z_min=3.0, max_events=2))
+    rep = run_sweep(spec, tmp_path / "s", workers=1, realizations=(1, None), verbose=False)
+    runs = {r.name: r for r in load_sweep(spec).runs()}
+    assert sorted((runs[n].realization, runs[n].params["c"]) for n in rep.executed) == [
+        (1, -2.0), (1, 0.0), (2, -2.0), (2, 0.0)]
+    assert sorted(runs[n].realization for n in rep.pending) == [0, 0]
+    full = run_sweep(spec, tmp_path / "f", workers=1, realizations=(1, 2), verbose=False)
+    assert sorted(runs[n].realization for n in full.executed) == [1, 1]
+    for n in full.executed:
+        a = read_run(tmp_path / "s" / n)["events"]
+        b = read_run(tmp_path / "f" / n)["events"]
+        assert np.array_equal(a["sigma_xy"], b["sigma_xy"])
+    # the rest later: nothing repeated
+    rep = run_sweep(spec, tmp_path / "s", workers=1, verbose=False)
+    assert sorted(runs[n].realization for n in rep.executed) == [0, 0]
+    assert len(rep.skipped) == 4
+    for bad in [(3, None), (2, 1), (-1, None), 1, (0.5, 2)]:
+        with pytest.raises(ValueError, match="realizations"):
+            run_sweep(spec, tmp_path / "bad", realizations=bad, verbose=False)
+    assert not (tmp_path / "bad").exists()
+
+
 def test_paired_runs_start_from_the_same_network(tmp_path):
     spec = dict(seed=5, n_seeds=1, paired=["c"],
                 grid=dict(W=8, z0=4.0, gamma=0.2, kappa=1e-3, c=[0.0, -2.0]),

@@ -35,6 +35,8 @@ never repeated, raising ``--seeds``/``--scale`` adds realizations, a killed call
     python validation/feedback_shift.py                  # the default scale (W = 32)
     python validation/feedback_shift.py --scale 2        # 2x realizations, adds W = 64
     python validation/feedback_shift.py --W 64 --gamma 0.2 --kappa 1e-5 --c -50 0 50 --seeds 2
+    python validation/feedback_shift.py --W 64 --gamma 0.3 --c -20 20 --seeds 3 --first-seed 1
+                                        # realizations 1, 2 only (0 kept elsewhere)
     python validation/feedback_shift.py --reduce-only    # tables and figures from the runs
     python validation/feedback_shift.py --plot-csv docs/figures/feedback_shift_summary.csv
     python validation/feedback_shift.py --smoke          # seconds (W = 8), for the tests
@@ -119,8 +121,10 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=None):
-    """Run every block (a sweep each) not finished yet; log wall and CPU time per block."""
+def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=None,
+               first_seed=0):
+    """Run every block (a sweep each) not finished yet, from realization ``first_seed`` on
+    (the earlier ones left as they are); log wall and CPU time per block."""
     from quasistatic.sweep.execute import _dask_client
 
     os.makedirs(runs, exist_ok=True)
@@ -141,7 +145,8 @@ def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=Non
                 t0 = time.perf_counter()
 
                 def one(spec):
-                    rep = run_sweep(spec, block_dir(runs, spec), client=cl)
+                    rep = run_sweep(spec, block_dir(runs, spec), client=cl,
+                                    realizations=(first_seed, None))
                     return spec, rep, time.perf_counter() - t0
 
                 with ThreadPoolExecutor(max_workers=max(1, len(specs))) as ex:
@@ -157,7 +162,8 @@ def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=Non
             t0, c0 = time.perf_counter(), _children_cpu()
             executor = "local"
             try:
-                rep = run_sweep(spec, block_dir(runs, spec), workers=workers)
+                rep = run_sweep(spec, block_dir(runs, spec), workers=workers,
+                                realizations=(first_seed, None))
             except SweepInterrupted as exc:
                 # the time spent so far is part of the study's cost: logged, then passed on
                 rep, executor = exc.report, f"local (stopped by {exc.signal})"
@@ -598,6 +604,9 @@ def main(argv=None) -> int:
     ap.add_argument("--kappa", type=float, nargs="+", help=f"bending (default {KAPPAS})")
     ap.add_argument("--c", type=float, nargs="+", help=f"feedback (default {CS}; 0 added)")
     ap.add_argument("--seeds", type=int, help="realizations per point (overrides --scale)")
+    ap.add_argument("--first-seed", type=int, default=0, metavar="R",
+                    help="run realizations R, R+1, ... only (0-based; the earlier ones are "
+                         "elsewhere, e.g. in a --prior table, or on another machine)")
     ap.add_argument("--workers", type=int, default=None,
                     help="local worker processes (default one per core), or Dask workers")
     ap.add_argument("--dask", action="store_true", help="run on a Dask LocalCluster")
@@ -613,6 +622,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.seeds is not None and a.seeds < 1:
         ap.error(f"--seeds must be >= 1, got {a.seeds}")
+    if a.first_seed < 0:
+        ap.error(f"--first-seed must be >= 0, got {a.first_seed}")
     for p in a.prior:
         if not os.path.isfile(p):
             ap.error(f"--prior: no such file {p!r}")
@@ -633,10 +644,14 @@ def main(argv=None) -> int:
         specs = [block_spec(8, 0.2, 1e-4, [0.0, 50.0], 2, z0=4.4, z_min=3.0, sigma_min=0.0)]
     else:
         specs = plan(a)
+    for sp in specs:
+        if a.first_seed >= sp["n_seeds"]:
+            ap.error(f"--first-seed must be below the realizations per point "
+                     f"({sp['n_seeds']}), got {a.first_seed}")
     if not a.reduce_only:
         try:
             run_blocks(specs, runs, workers=a.workers, dask=a.dask, scheduler=a.scheduler,
-                       out=a.out)
+                       out=a.out, first_seed=a.first_seed)
         except SweepInterrupted as exc:
             print(f"feedback_shift: stopped by {exc.signal}; the runs in progress saved at "
                   f"their last event.  Continue with the same command (finished runs are "

@@ -30,6 +30,9 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
                    help="run on the Dask cluster of this scheduler")
     s.add_argument("--max-runs", type=int, default=None,
                    help="start at most N runs, leave the rest for a later call")
+    s.add_argument("--realizations", metavar="FIRST[:STOP]", default=None,
+                   help="run only realizations FIRST <= r < STOP (0-based; STOP omitted: to "
+                        "the end), e.g. one slice per machine; the seeds stay the sweep's")
     s.add_argument("--no-reduce", action="store_true", help="do not write the summary")
     s.add_argument("--no-plot", action="store_true", help="do not write figures")
     s.add_argument("--quiet", action="store_true", help="only the final summary")
@@ -39,13 +42,22 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
 
 def cmd_sweep(args) -> int:
     """Handler of ``quasistatic sweep``: 0 when every run is finished, 1 when some failed
-    (the others are finished), 4 when runs are left pending (``--max-runs``)."""
+    (the others are finished), 4 when runs are left pending (``--max-runs``,
+    ``--realizations``)."""
     if args.scheduler is not None and args.dask:
         raise ValueError("scheduler: give either --dask or --scheduler, not both")
+    realizations = None
+    if args.realizations is not None:
+        lo, _, hi = args.realizations.partition(":")
+        try:
+            realizations = (int(lo), int(hi) if hi else None)
+        except ValueError:
+            raise ValueError(f"realizations: give FIRST or FIRST:STOP (integers), got "
+                             f"--realizations {args.realizations!r}") from None
     try:
         rep = run_sweep(args.spec, args.out, workers=args.workers, dask=args.dask,
                         scheduler=args.scheduler, max_runs=args.max_runs,
-                        verbose=not args.quiet)
+                        realizations=realizations, verbose=not args.quiet)
     except SweepInterrupted as exc:
         if args.quiet:
             print(exc.report.summary())

@@ -306,7 +306,7 @@ def _dask_client(dask, scheduler, workers, client):
 
 def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
               scheduler: str | None = None, client=None, max_runs: int | None = None,
-              verbose: bool = True) -> SweepReport:
+              realizations=None, verbose: bool = True) -> SweepReport:
     """Run every realization of a sweep not yet finished in ``out``.
 
     Parameters
@@ -320,6 +320,10 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
     scheduler : address ``tcp://HOST:PORT`` of a running Dask scheduler.
     client : an existing ``distributed.Client`` (e.g. of a dask-jobqueue cluster).
     max_runs : start at most this many runs (the rest stay pending; rerun to continue).
+    realizations : ``(first, stop)``: run only realizations ``first <= r < stop`` (0-based;
+        ``stop`` None: to the end); the others stay pending.  Splits one sweep over
+        machines or calls, or adds realizations to a sweep whose earlier ones are kept
+        elsewhere, without repeating them; the seeds are those of the whole sweep.
     verbose : print one line per run and the summary.
 
     Returns a :class:`SweepReport`.  A run that fails is reported, not raised; bad input
@@ -342,6 +346,7 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
     if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, int)
                                  or max_runs < 0):
         raise ValueError(f"max_runs must be an integer >= 0, got max_runs={max_runs!r}")
+    r_lo, r_hi = _check_realizations(realizations, sw.n_seeds)
     if not out:
         raise ValueError("out: give an output directory")
     out = os.path.abspath(os.fspath(out))  # workers of a cluster need the full path
@@ -360,13 +365,17 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
                 report.skipped.append(run.name)
             else:
                 todo.append((run, PROTOCOLS[sw.protocol], path))
+        if realizations is not None:
+            report.pending = [r.name for r, _, _ in todo
+                              if not r_lo <= r.realization < r_hi]
+            todo = [t for t in todo if r_lo <= t[0].realization < r_hi]
         if sw.paired:
             # realization-major: a paired sweep stopped part-way (or limited by max_runs)
             # leaves whole realizations -- every paired value of one network -- not one
             # value of many (stable: the grid order within a realization stays)
             todo.sort(key=lambda t: t[0].realization)
         if max_runs is not None:
-            report.pending = [r.name for r, _, _ in todo[max_runs:]]
+            report.pending += [r.name for r, _, _ in todo[max_runs:]]
             todo = todo[:max_runs]
         if verbose:
             print(f"sweep: {len(runs)} runs, {len(report.skipped)} already finished, "
@@ -393,6 +402,27 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
     if interrupted is not None:
         raise SweepInterrupted(interrupted, report)
     return report
+
+
+def _check_realizations(realizations, n_seeds) -> tuple[int, int]:
+    """``(first, stop)`` of ``realizations`` (see :func:`run_sweep`), checked against
+    ``n_seeds``; ``(0, n_seeds)`` when None."""
+    if realizations is None:
+        return 0, n_seeds
+    try:
+        lo, hi = realizations
+    except (TypeError, ValueError):
+        raise ValueError(f"realizations must be a pair (first, stop), got "
+                         f"realizations={realizations!r}") from None
+    hi = n_seeds if hi is None else hi
+    for v in (lo, hi):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"realizations must be integers, got realizations="
+                             f"{realizations!r}")
+    if not 0 <= lo < hi <= n_seeds:
+        raise ValueError(f"realizations must satisfy 0 <= first < stop <= n_seeds = "
+                         f"{n_seeds}, got realizations={realizations!r}")
+    return int(lo), int(hi)
 
 
 def _tally(report, failures, k, n, run, res, out, verbose):
