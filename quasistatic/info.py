@@ -6,6 +6,8 @@ checkpoint: the file is replaced atomically).
 """
 from __future__ import annotations
 
+import json
+
 import math
 
 import numpy as np
@@ -127,6 +129,13 @@ def format_text(d: dict) -> str:
     """The human-readable form of :func:`describe`'s dict."""
     lines = [f"{d['path']}: {d['format'] or 'not a quasistatic file'} "
              f"(quasistatic {d['package_version']})"]
+    env = d["attrs"].get("environment")
+    if env:  # the versions the numbers were computed with (io.environment)
+        try:
+            env = ", ".join(f"{k} {v}" for k, v in json.loads(env).items())
+        except (TypeError, ValueError):
+            pass
+        lines.append(f"  {'environment':20s} {env}")
     s = d["summary"]
     for k, v in s.items():
         if isinstance(v, dict):

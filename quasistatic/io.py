@@ -61,6 +61,24 @@ NETWORK_DATASETS = {
 }
 
 
+def environment() -> str:
+    """JSON of what a run's numbers depend on beyond its parameters: the Python, numpy,
+    scipy, pyamg, networkx and h5py versions and the machine.  Another numpy or BLAS build
+    can change the last bits of a relaxation; with ``c != 0`` the rates see the tensions,
+    so such bits can steer a run onto another sequence of events (docs/scaling.md,
+    "Reproducibility"): a run is reproduced bit for bit by the same environment only."""
+    import platform
+
+    import networkx
+    import pyamg
+    import scipy
+
+    return json.dumps(dict(python=platform.python_version(), numpy=np.__version__,
+                           scipy=scipy.__version__, pyamg=pyamg.__version__,
+                           networkx=networkx.__version__, h5py=h5py.__version__,
+                           machine=platform.machine(), system=platform.system()))
+
+
 def write_network(group: h5py.Group, net: Network) -> None:
     """Write ``net`` into an open HDF5 group (datasets are replaced if present)."""
     m = net.model()
@@ -429,7 +447,7 @@ class RunFile:
         attrs = {k: ("" if v is None else v) for k, v in self.params.to_dict().items()}
         f.attrs.update(attrs)
         f.attrs.update(format=RUN_FORMAT, format_version=2, package_version=__version__,
-                       status="running", stop_reason="")
+                       environment=environment(), status="running", stop_reason="")
         # the strain tensor: the deformation gradient of the box at the start (uniaxial:
         # F_yy relaxes, per row in the column F_yy)
         f.attrs["F"] = np.asarray(net.F_matrix, dtype=float)
@@ -606,7 +624,8 @@ def write_shear(path, result, options: dict) -> None:
     # the mode and the strain tensor (deformation gradient) at the last step
     attrs = {**options, **dict(format=SHEAR_FORMAT, format_version=1, mode=mode,
                                F=np.asarray(net.F_matrix, dtype=float),
-                               package_version=__version__, W=net.lattice.W, z=net.z,
+                               package_version=__version__, environment=environment(),
+                               W=net.lattice.W, z=net.z,
                                kappa=net.kappa, mu=net.mu, n_refined=result.n_refined,
                                **generation_attrs(net))}
     try:

@@ -37,6 +37,12 @@ def test_info_of_a_severing_run(tmp_path):
     assert "NaN" not in r.stdout
     t = cli("info", str(out))
     assert t.returncode == 0 and "stop_reason" in t.stdout and "relaxed_rows" in t.stdout
+    # the versions the numbers were computed with, as this process has them
+    import scipy
+
+    env = json.loads(d["attrs"]["environment"])
+    assert env["numpy"] == np.__version__ and env["scipy"] == scipy.__version__
+    assert f"numpy {np.__version__}" in t.stdout
 
 
 def test_info_of_a_network(tmp_path):
