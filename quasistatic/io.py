@@ -28,6 +28,7 @@ lets :func:`load_network` rebuild the exact :class:`~quasistatic.network.Network
 """
 from __future__ import annotations
 
+import functools
 import glob
 import json
 import os
@@ -61,6 +62,7 @@ NETWORK_DATASETS = {
 }
 
 
+@functools.lru_cache(maxsize=1)
 def environment() -> str:
     """JSON of what a run's numbers depend on beyond its parameters: the Python, numpy,
     scipy, pyamg, networkx and h5py versions and the machine.  Another numpy or BLAS build
@@ -73,10 +75,41 @@ def environment() -> str:
     import pyamg
     import scipy
 
-    return json.dumps(dict(python=platform.python_version(), numpy=np.__version__,
-                           scipy=scipy.__version__, pyamg=pyamg.__version__,
-                           networkx=networkx.__version__, h5py=h5py.__version__,
-                           machine=platform.machine(), system=platform.system()))
+    env = dict(python=platform.python_version(), numpy=np.__version__,
+               scipy=scipy.__version__, pyamg=pyamg.__version__,
+               networkx=networkx.__version__, h5py=h5py.__version__,
+               machine=platform.machine(), system=platform.system(), cpu=_cpu_name())
+    try:  # the SIMD kernels numpy dispatches to (private, hence guarded): they set the bits
+        from numpy._core._multiarray_umath import __cpu_features__
+
+        # numpy lists its features oldest first: the last one found names the generation
+        found = [k for k, v in __cpu_features__.items() if v]
+        env["numpy_simd"] = found[-1] if found else ""
+    except Exception:  # noqa: BLE001 -- provenance only, never fatal
+        pass
+    try:  # the BLAS and the CPU kernel it picked (threadpoolctl, where installed)
+        import threadpoolctl
+
+        env["blas"] = "; ".join(f"{i.get('internal_api')} {i.get('version')} "
+                                f"{i.get('architecture', '')}".strip()
+                                for i in threadpoolctl.threadpool_info()
+                                if i.get("user_api") == "blas")
+    except Exception:  # noqa: BLE001
+        pass
+    return json.dumps(env)
+
+
+def _cpu_name() -> str:
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def write_network(group: h5py.Group, net: Network) -> None:
