@@ -65,7 +65,8 @@ NETWORK_DATASETS = {
 @functools.lru_cache(maxsize=1)
 def environment() -> str:
     """JSON of what a run's numbers depend on beyond its parameters: the Python, numpy,
-    scipy, pyamg, networkx and h5py versions and the machine.  Another numpy or BLAS build
+    scipy, pyamg, networkx, h5py, numba, qdldl and pymetis versions (None: not installed,
+    the fallback used), the machine, CPU, numpy's SIMD generation and the BLAS kernel.  Another numpy or BLAS build
     can change the last bits of a relaxation; with ``c != 0`` the rates see the tensions,
     so such bits can steer a run onto another sequence of events (docs/scaling.md,
     "Reproducibility"): a run is reproduced bit for bit by the same environment only."""
@@ -79,6 +80,13 @@ def environment() -> str:
                scipy=scipy.__version__, pyamg=pyamg.__version__,
                networkx=networkx.__version__, h5py=h5py.__version__,
                machine=platform.machine(), system=platform.system(), cpu=_cpu_name())
+    from importlib import metadata
+
+    for dist in ("numba", "qdldl", "pymetis"):  # optional back ends (docs/performance.md)
+        try:
+            env[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            env[dist] = None
     try:  # the SIMD kernels numpy dispatches to (private, hence guarded): they set the bits
         from numpy._core._multiarray_umath import __cpu_features__
 
