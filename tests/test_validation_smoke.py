@@ -436,9 +436,10 @@ def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
     import feedback_shift as fs
 
     def row(c, a, b, se, est="crossover", varied="W", n_b=3):
+        # the combined s.e. split equally between the sizes
         return dict(estimator=est, varied=varied, W=32, to=64, c=c, shift_a=a, shift_b=b,
-                    n_a=6, n_b=n_b, difference=b - a, sem=se,
-                    z=(b - a) / se if se > 0 else math.nan)
+                    n_a=6, n_b=n_b, difference=b - a, sem=se, sem_a=se / 2 ** 0.5,
+                    sem_b=se / 2 ** 0.5, z=(b - a) / se if se > 0 else math.nan)
     rows = [row(-50, -0.20, -0.10, 0.05),   # shrinks: z = +2, sign(c) z = -2
             row(50, 0.10, 0.16, 0.03),      # grows: z = +2, sign(c) z = +2
             row(20, 0.05, 0.02, 0.03),      # shrinks: z = -1, sign(c) z = -1
@@ -455,5 +456,15 @@ def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
     assert c["p"] == pytest.approx(stats.chi2.sf(9.0, 3))
     s = t["stress_drop"]
     assert (s["n"], s["larger"], s["mean_zs"]) == (1, 1, pytest.approx(3.0))
+    # t tails: equal s.e. from 6 and 3 pairs give Welch dof (2 v)^2 / (v^2/5 + v^2/2) = 40/7;
+    # |z| = 2 under t(40/7) is as likely as |z'| = 1.67 under the normal, so chi^2 drops
+    dof = 4 / (1 / 5 + 1 / 2)
+    z2 = stats.norm.isf(stats.t.sf(2.0, dof))
+    z1 = stats.norm.isf(stats.t.sf(1.0, dof))
+    assert 1.6 < z2 < 1.75 and z1 < 1.0
+    assert c["chi2_t"] == pytest.approx(2 * z2 ** 2 + z1 ** 2)
+    assert c["mean_zt"] == pytest.approx((-z2 + z2 - z1) / 3)
+    assert c["p_t"] == pytest.approx(stats.chi2.sf(c["chi2_t"], 3)) and c["p_t"] > c["p"]
+    assert c["p_larger"] == pytest.approx(1.0)  # 1 of 3: P(<= 1) + P(>= 2) = 1/2 + 1/2
     md = fs.size_trend_markdown(fs.size_trend(rows))
-    assert "| crossover | 32 -> 64 | 3 | 9.0" in md and "1 of 3" in md
+    assert "| crossover | 32 -> 64 | 3 | 9.0" in md and "1 of 3 (p = 1)" in md

@@ -369,10 +369,17 @@ def size_trend(rows, min_n=3) -> list[dict]:
     ``zs = sign(c) * z``: a pair's difference in combined s.e., positive when the shift is
     larger in magnitude at the larger W.  Returned per group: ``n``, ``chi2`` = sum z^2 and
     its p-value for ``n`` degrees of freedom (every difference zero), ``larger`` = how many
-    pairs have the larger |shift| at the larger W, and ``mean_zs`` with the standard error
+    pairs have the larger |shift| at the larger W (``p_larger``: two-sided sign test against
+    one half), and ``mean_zs`` with the standard error
     ``1 / sqrt(n)`` it would have if the pairs were independent unit normals.  The pairs at
     one gamma share their c = 0 runs; a fluctuation of z*(0) moves ``zs`` of c < 0 and c > 0
     the opposite way, so it cancels in ``mean_zs`` rather than adding to it.
+
+    A standard error from three or four pairs is itself uncertain, and a normal tail
+    overstates how unlikely a large ``z`` is.  ``chi2_t``, ``p_t`` and ``mean_zt`` are the
+    same with every ``z`` first mapped to the normal deviate of equal tail probability under
+    Student's t with the Welch-Satterthwaite degrees of freedom of the two standard errors
+    (``n_a - 1`` and ``n_b - 1`` each): the figures to quote when the pairs are few.
     """
     from scipy import stats
 
@@ -385,24 +392,44 @@ def size_trend(rows, min_n=3) -> list[dict]:
     out = []
     for (est, W, to), sel in sorted(groups.items()):
         z = np.array([r["z"] for r in sel], float)
-        zs = np.sign([r["c"] for r in sel]) * z
+        sgn = np.sign([r["c"] for r in sel])
+        zs = sgn * z
+        zt = np.array([_t_to_normal(r) for r in sel])
         larger = sum(abs(r["shift_b"]) > abs(r["shift_a"]) for r in sel)
-        chi2 = float(np.sum(z ** 2))
+        chi2, chi2_t = float(np.sum(z ** 2)), float(np.sum(zt ** 2))
         out.append(dict(estimator=est, W=W, to=to, n=len(sel), chi2=chi2,
                         p=float(stats.chi2.sf(chi2, len(sel))), larger=int(larger),
-                        mean_zs=float(zs.mean()), mean_zs_sem=1.0 / math.sqrt(len(sel))))
+                        mean_zs=float(zs.mean()), mean_zs_sem=1.0 / math.sqrt(len(sel)),
+                        chi2_t=chi2_t, p_t=float(stats.chi2.sf(chi2_t, len(sel))),
+                        mean_zt=float((sgn * zt).mean()),
+                        p_larger=float(stats.binomtest(int(larger), len(sel)).pvalue)))
     return out
+
+
+def _t_to_normal(r) -> float:
+    """The normal deviate with the two-sided tail probability that ``r['z']`` has under
+    Student's t with the Welch-Satterthwaite degrees of freedom of ``sem_a`` (from ``n_a``
+    pairs) and ``sem_b`` (``n_b``); same sign as ``z``."""
+    from scipy import stats
+
+    va, vb = r["sem_a"] ** 2, r["sem_b"] ** 2
+    dof = (va + vb) ** 2 / (va ** 2 / (r["n_a"] - 1) + vb ** 2 / (r["n_b"] - 1))
+    tail = stats.t.sf(abs(r["z"]), dof)  # one side
+    return float(math.copysign(stats.norm.isf(tail), r["z"]))
 
 
 def size_trend_markdown(trend) -> str:
     if not trend:
         return ""
-    lines = [r"| estimator | W | pairs | chi^2 (p) | larger \|shift\| at the larger W | "
-             "mean of sign(c) z |", "| --- | --- | --- | --- | --- | --- |"]
+    lines = [r"| estimator | W | pairs | chi^2 (p) | chi^2, t tails (p) | "
+             r"larger \|shift\| at the larger W | mean of sign(c) z | the same, t tails |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for t in trend:
         lines.append(f"| {t['estimator']} | {t['W']} -> {t['to']} | {t['n']} | "
-                     f"{t['chi2']:.1f} ({t['p']:.2g}) | {t['larger']} of {t['n']} | "
-                     f"{t['mean_zs']:+.2f} ± {t['mean_zs_sem']:.2f} |")
+                     f"{t['chi2']:.1f} ({t['p']:.2g}) | {t['chi2_t']:.1f} ({t['p_t']:.2g}) | "
+                     f"{t['larger']} of {t['n']} (p = {t['p_larger']:.2g}) | "
+                     f"{t['mean_zs']:+.2f} ± {t['mean_zs_sem']:.2f} | "
+                     f"{t['mean_zt']:+.2f} ± {t['mean_zs_sem']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -698,8 +725,11 @@ def main(argv=None) -> int:
               f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']):>16}")
     for t in size_trend(comp):
         print(f"shift against W, {t['estimator']}, W = {t['W']} -> {t['to']}: {t['n']} pairs, "
-              f"chi^2 = {t['chi2']:.1f} (p = {t['p']:.2g}), larger |shift| at W = {t['to']} "
-              f"in {t['larger']}, mean sign(c) z = {t['mean_zs']:+.2f} +- {t['mean_zs_sem']:.2f}")
+              f"chi^2 = {t['chi2']:.1f} (p = {t['p']:.2g}; t tails {t['chi2_t']:.1f}, "
+              f"p = {t['p_t']:.2g}), larger |shift| at W = {t['to']} in {t['larger']} "
+              f"(sign test p = {t['p_larger']:.2g}), "
+              f"mean sign(c) z = {t['mean_zs']:+.2f} +- {t['mean_zs_sem']:.2f} "
+              f"(t tails {t['mean_zt']:+.2f})")
     return 0
 
 
