@@ -7,7 +7,6 @@ checkpoint: the file is replaced atomically).
 from __future__ import annotations
 
 import json
-
 import math
 
 import numpy as np

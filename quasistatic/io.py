@@ -66,11 +66,14 @@ NETWORK_DATASETS = {
 def environment() -> str:
     """JSON of what a run's numbers depend on beyond its parameters: the Python, numpy,
     scipy, pyamg, networkx, h5py, numba, qdldl and pymetis versions (None: not installed,
-    the fallback used), the machine, CPU, numpy's SIMD generation and the BLAS kernel.  Another numpy or BLAS build
-    can change the last bits of a relaxation; with ``c != 0`` the rates see the tensions,
-    so such bits can steer a run onto another sequence of events (docs/scaling.md,
-    "Reproducibility"): a run is reproduced bit for bit by the same environment only."""
+    the fallback used), the machine, the CPU, numpy's SIMD generation and the BLAS kernel.
+
+    Another build of any of them can change the last bits of a relaxation; with
+    ``c != 0`` the rates see the tensions, so such bits can steer a run onto another
+    sequence of events (docs/scaling.md, "Reproducibility"): a run is reproduced bit for bit
+    in the same environment only."""
     import platform
+    from importlib import metadata
 
     import networkx
     import pyamg
@@ -80,8 +83,6 @@ def environment() -> str:
                scipy=scipy.__version__, pyamg=pyamg.__version__,
                networkx=networkx.__version__, h5py=h5py.__version__,
                machine=platform.machine(), system=platform.system(), cpu=_cpu_name())
-    from importlib import metadata
-
     for dist in ("numba", "qdldl", "pymetis"):  # optional back ends (docs/performance.md)
         try:
             env[dist] = metadata.version(dist)
@@ -108,6 +109,7 @@ def environment() -> str:
 
 
 def _cpu_name() -> str:
+    """The CPU's model name (Linux: /proc/cpuinfo), else what ``platform`` knows."""
     import platform
 
     try:
