@@ -192,6 +192,27 @@ def test_feedback_shift_smoke(tmp_path):
     assert feedback_shift.main(["--reduce-only", "--runs", str(tmp_path / "none"),
                                 "--out", str(alone), "--prior", str(prior)]) == 0
     assert list(csv.DictReader(open(alone / "feedback_shift_summary.csv"))) == summ
+    # --first-seed: realization 1 alone, with the whole study's seed, and with realization 0
+    # from a --prior table the same summary as the whole study
+    only0 = tmp_path / "only0.csv"
+    lines = (tmp_path / "feedback_shift_realizations.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    ir = head.index("realization")
+    only0.write_text("\n".join([lines[0]] + [ln for ln in lines[1:]
+                                             if ln.split(",")[ir] == "0"]) + "\n")
+    late = tmp_path / "late"
+    assert feedback_shift.main(["--smoke", "--first-seed", "1", "--out", str(late),
+                                "--workers", "1"]) == 0
+    one = list(csv.DictReader(open(late / "feedback_shift_realizations.csv")))
+    assert sorted((r["c"], r["realization"]) for r in one) == [("0.0", "1"), ("50.0", "1")]
+    for r in one:
+        assert r["seed"] == by[(r["c"], "1")]["seed"]
+        assert r["crossover"] == by[(r["c"], "1")]["crossover"]  # bit for bit, one machine
+    assert feedback_shift.main(["--reduce-only", "--runs", str(late / "feedback_runs"),
+                                "--out", str(late / "red"), "--prior", str(only0)]) == 0
+    assert list(csv.DictReader(open(late / "red" / "feedback_shift_summary.csv"))) == summ
+    with pytest.raises(SystemExit):
+        feedback_shift.main(["--smoke", "--first-seed", "2", "--out", str(late)])
     rows = feedback_shift.read_realizations_csv(str(prior))
     fake = [dict(r, crossover=r["crossover"] + 1.0) for r in rows]
     assert feedback_shift.merge_rows(rows, fake) == rows
