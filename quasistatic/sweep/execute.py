@@ -365,10 +365,9 @@ def run_sweep(spec, out, *, workers: int | None = None, dask: bool = False,
                 report.skipped.append(run.name)
             else:
                 todo.append((run, PROTOCOLS[sw.protocol], path))
-        if realizations is not None:
-            report.pending = [r.name for r, _, _ in todo
-                              if not r_lo <= r.realization < r_hi]
-            todo = [t for t in todo if r_lo <= t[0].realization < r_hi]
+        # the slice (all realizations unless asked otherwise): the rest stays pending
+        report.pending = [r.name for r, _, _ in todo if not r_lo <= r.realization < r_hi]
+        todo = [t for t in todo if r_lo <= t[0].realization < r_hi]
         if sw.paired:
             # realization-major: a paired sweep stopped part-way (or limited by max_runs)
             # leaves whole realizations -- every paired value of one network -- not one
