@@ -487,5 +487,29 @@ def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
     assert c["mean_zt"] == pytest.approx((-z2 + z2 - z1) / 3)
     assert c["p_t"] == pytest.approx(stats.chi2.sf(c["chi2_t"], 3)) and c["p_t"] > c["p"]
     assert c["p_larger"] == pytest.approx(1.0)  # 1 of 3: P(<= 1) + P(>= 2) = 1/2 + 1/2
-    md = fs.size_trend_markdown(fs.size_trend(rows))
+    md = fs.trend_markdown(fs.size_trend(rows))
     assert "| crossover | 32 -> 64 | 3 | 9.0" in md and "1 of 3 (p = 1)" in md
+
+
+def test_feedback_shift_kappa_trend_keeps_the_sizes_apart():
+    import feedback_shift as fs
+
+    def row(W, c, a, b, se, varied="kappa"):
+        return dict(estimator="crossover", varied=varied, W=W, kappa=1e-5,
+                    to=1e-4 if varied == "kappa" else 2 * W, c=c, shift_a=a, shift_b=b,
+                    n_a=4, n_b=3, difference=b - a, sem=se, sem_a=se / 2 ** 0.5,
+                    sem_b=se / 2 ** 0.5, z=(b - a) / se)
+    rows = [row(32, -50, -0.30, -0.36, 0.03),   # larger at kappa = 1e-4: sign(c) z = +2
+            row(32, 50, 0.20, 0.17, 0.03),      # smaller: sign(c) z = -1
+            row(64, -50, -0.25, -0.26, 0.01),   # larger: +1
+            row(32, 50, 0.1, 0.5, 0.1, varied="W")]  # a W pair: not in the kappa trend
+    t = fs.kappa_trend(rows)
+    assert [(x["W"], x["kappa"], x["to"], x["n"], x["larger"]) for x in t] == \
+        [(32, 1e-5, 1e-4, 2, 1), (64, 1e-5, 1e-4, 1, 1)]
+    assert t[0]["chi2"] == pytest.approx(4 + 1) and t[0]["mean_zs"] == pytest.approx(0.5)
+    assert t[1]["mean_zs"] == pytest.approx(1.0) and all(x["varied"] == "kappa" for x in t)
+    assert [x["n"] for x in fs.size_trend(rows)] == [1]
+    md = fs.trend_markdown(t)
+    assert "| kappa |" in md and "| crossover | 1e-05 -> 0.0001 at W = 32 | 2 | 5.0" in md
+    with pytest.raises(ValueError, match="varied must be 'W' or 'kappa'"):
+        fs.trend(rows, "gamma")

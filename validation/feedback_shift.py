@@ -361,13 +361,25 @@ def comparisons_markdown(rows) -> str:
 
 
 def size_trend(rows, min_n=3) -> list[dict]:
-    """Whether the shifts grow or shrink with W, over every pair of :func:`comparisons` rows
-    that differ in W only (per estimator and pair of sizes), each shift from at least
-    ``min_n`` pairs of realizations (a standard error from two is itself uncertain by ~70 %
-    and would weigh the pair arbitrarily).
+    """:func:`trend` in W: whether the shifts grow or shrink with the size."""
+    return trend(rows, "W", min_n)
+
+
+def kappa_trend(rows, min_n=3) -> list[dict]:
+    """:func:`trend` in kappa at each W: whether the shifts grow or shrink with bending."""
+    return trend(rows, "kappa", min_n)
+
+
+def trend(rows, varied="W", min_n=3) -> list[dict]:
+    """Whether the shifts grow or shrink with ``varied`` ("W" or "kappa"), over every pair of
+    :func:`comparisons` rows that differ in it only (per estimator and pair of values: for W
+    over both kappa, for kappa at each W), each shift from at least ``min_n`` pairs of
+    realizations (a standard error from two is itself uncertain by ~70 % and would weigh the
+    pair arbitrarily).  Each group also has ``varied``, ``W``, ``to`` (the larger value) and
+    for kappa ``kappa`` (the smaller one).
 
     ``zs = sign(c) * z``: a pair's difference in combined s.e., positive when the shift is
-    larger in magnitude at the larger W.  Returned per group: ``n``, ``chi2`` = sum z^2 and
+    larger in magnitude at the larger value.  Returned per group: ``n``, ``chi2`` = sum z^2 and
     its p-value for ``n`` degrees of freedom (every difference zero), ``larger`` = how many
     pairs have the larger |shift| at the larger W (``p_larger``: two-sided sign test against
     one half), and ``mean_zs`` with the standard error
@@ -383,21 +395,28 @@ def size_trend(rows, min_n=3) -> list[dict]:
     """
     from scipy import stats
 
+    if varied not in ("W", "kappa"):
+        raise ValueError(f"varied must be 'W' or 'kappa', not {varied!r}")
     groups = {}
     for r in rows:
-        if (r["varied"] != "W" or not (np.isfinite(r["z"]) and r["sem"] > 0)
+        if (r["varied"] != varied or not (np.isfinite(r["z"]) and r["sem"] > 0)
                 or min(r["n_a"], r["n_b"]) < min_n):
             continue
-        groups.setdefault((r["estimator"], r["W"], r["to"]), []).append(r)
+        # W pairs pool both kappa; kappa pairs are kept apart by size
+        first = None if varied == "W" else r["kappa"]
+        groups.setdefault((r["estimator"], r["W"], first, r["to"]), []).append(r)
     out = []
-    for (est, W, to), sel in sorted(groups.items()):
+    for (est, W, first, to), sel in sorted(groups.items(),
+                                           key=lambda kv: (*kv[0][:2], kv[0][2] or 0.0,
+                                                           kv[0][3])):
         z = np.array([r["z"] for r in sel], float)
         sgn = np.sign([r["c"] for r in sel])
         zs = sgn * z
         zt = np.array([_t_to_normal(r) for r in sel])
         larger = sum(abs(r["shift_b"]) > abs(r["shift_a"]) for r in sel)
         chi2, chi2_t = float(np.sum(z ** 2)), float(np.sum(zt ** 2))
-        out.append(dict(estimator=est, W=W, to=to, n=len(sel), chi2=chi2,
+        out.append(dict(estimator=est, varied=varied, W=W, to=to, n=len(sel), chi2=chi2,
+                        **({} if first is None else dict(kappa=first)),
                         p=float(stats.chi2.sf(chi2, len(sel))), larger=int(larger),
                         mean_zs=float(zs.mean()), mean_zs_sem=1.0 / math.sqrt(len(sel)),
                         chi2_t=chi2_t, p_t=float(stats.chi2.sf(chi2_t, len(sel))),
@@ -418,14 +437,18 @@ def _t_to_normal(r) -> float:
     return float(math.copysign(stats.norm.isf(tail), r["z"]))
 
 
-def size_trend_markdown(trend) -> str:
-    if not trend:
+def trend_markdown(groups) -> str:
+    """The groups of :func:`trend` (all in W or all in kappa) as a markdown table."""
+    if not groups:
         return ""
-    lines = [r"| estimator | W | pairs | chi^2 (p) | chi^2, t tails (p) | "
-             r"larger \|shift\| at the larger W | mean of sign(c) z | the same, t tails |",
+    what = "W" if groups[0]["varied"] == "W" else "kappa"
+    lines = [f"| estimator | {what} | pairs | chi^2 (p) | chi^2, t tails (p) | "
+             rf"larger \|shift\| at the larger {what} | mean of sign(c) z | the same, t tails |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for t in trend:
-        lines.append(f"| {t['estimator']} | {t['W']} -> {t['to']} | {t['n']} | "
+    for t in groups:
+        span = (f"{t['W']} -> {t['to']}" if what == "W" else
+                f"{t['kappa']:g} -> {t['to']:g} at W = {t['W']}")
+        lines.append(f"| {t['estimator']} | {span} | {t['n']} | "
                      f"{t['chi2']:.1f} ({t['p']:.2g}) | {t['chi2_t']:.1f} ({t['p_t']:.2g}) | "
                      f"{t['larger']} of {t['n']} (p = {t['p_larger']:.2g}) | "
                      f"{t['mean_zs']:+.2f} ± {t['mean_zs_sem']:.2f} | "
@@ -702,10 +725,11 @@ def main(argv=None) -> int:
         fh.write(markdown(summ))
         for rows_e in comp_by.values():
             fh.write("\n" + comparisons_markdown(rows_e))
-        trend = size_trend(comp)
-        if trend:
-            fh.write("\nThe shift against W (section 3i of docs/validation.md):\n\n"
-                     + size_trend_markdown(trend))
+        for kind, where in (("W", "3i"), ("kappa", "3j")):
+            tr = trend(comp, kind)
+            if tr:
+                fh.write(f"\nThe shift against {kind} (section {where} of "
+                         f"docs/validation.md):\n\n" + trend_markdown(tr))
     files = [os.path.join(a.out, f"feedback_shift_{x}") for x in
              ("realizations.csv", "summary.csv", "tables.md")
              + (("comparisons.csv",) if comp else ())]
@@ -723,10 +747,13 @@ def main(argv=None) -> int:
               f"{f(s['crossover_shift_unpaired'], s['crossover_shift_unpaired_sem']):>16} "
               f"{f(s['stress_drop'], s['stress_drop_sem']):>15} "
               f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']):>16}")
-    for t in size_trend(comp):
-        print(f"shift against W, {t['estimator']}, W = {t['W']} -> {t['to']}: {t['n']} pairs, "
+    for t in size_trend(comp) + kappa_trend(comp):
+        span, at = ((f"W = {t['W']} -> {t['to']}", f"W = {t['to']}") if t["varied"] == "W" else
+                    (f"kappa = {t['kappa']:g} -> {t['to']:g} at W = {t['W']}",
+                     f"kappa = {t['to']:g}"))
+        print(f"shift against {t['varied']}, {t['estimator']}, {span}: {t['n']} pairs, "
               f"chi^2 = {t['chi2']:.1f} (p = {t['p']:.2g}; t tails {t['chi2_t']:.1f}, "
-              f"p = {t['p_t']:.2g}), larger |shift| at W = {t['to']} in {t['larger']} "
+              f"p = {t['p_t']:.2g}), larger |shift| at {at} in {t['larger']} "
               f"(sign test p = {t['p_larger']:.2g}), "
               f"mean sign(c) z = {t['mean_zs']:+.2f} +- {t['mean_zs_sem']:.2f} "
               f"(t tails {t['mean_zt']:+.2f})")
