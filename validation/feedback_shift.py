@@ -548,8 +548,11 @@ def plot(summary, out, est="crossover") -> list[str]:
             continue
         for g in sorted({s["gamma"] for s in S}):
             for k in sorted({s["kappa"] for s in S}):
-                sel = pick(S, "c", W=W, kappa=k, gamma=g)
-                if len(sel) > 1 and any(np.isfinite(s[f"{est}_shift"]) for s in sel):
+                # with c = 0 (Delta z* = 0 by definition): without it a curve of c = +-50
+                # alone would be drawn straight across c = 0, off the origin
+                sel = pick(summary, "c", W=W, kappa=k, gamma=g)
+                if (sum(s["c"] != 0 for s in sel) > 1
+                        and any(np.isfinite(s[f"{est}_shift"]) for s in sel if s["c"] != 0)):
                     eb(a, [s["c"] + (1.0 if k != k0 else 0.0) for s in sel], sel,
                        color=gcol.get(g, "k"), ls=kls.get(k, "--"), marker=gmark.get(g, "o"),
                        label=rf"$\gamma = {g:g}$, $\kappa = {tex_number(k)}$")
