@@ -381,7 +381,7 @@ def trend(rows, varied="W", min_n=3) -> list[dict]:
     ``zs = sign(c) * z``: a pair's difference in combined s.e., positive when the shift is
     larger in magnitude at the larger value.  Returned per group: ``n``, ``chi2`` = sum z^2 and
     its p-value for ``n`` degrees of freedom (every difference zero), ``larger`` = how many
-    pairs have the larger |shift| at the larger W (``p_larger``: two-sided sign test against
+    pairs have the larger |shift| at the larger value (``p_larger``: two-sided sign test against
     one half), and ``mean_zs`` with the standard error
     ``1 / sqrt(n)`` it would have if the pairs were independent unit normals.  The pairs at
     one gamma share their c = 0 runs; a fluctuation of z*(0) moves ``zs`` of c < 0 and c > 0
