@@ -437,6 +437,14 @@ def _t_to_normal(r) -> float:
     return float(math.copysign(stats.norm.isf(tail), r["z"]))
 
 
+def _trend_span(t, named=False) -> str:
+    """The two values a :func:`trend` group compares ("32 -> 64", "1e-05 -> 0.0001 at W =
+    32"), with the parameter's name in front if ``named``."""
+    W = t["varied"] == "W"
+    span = (f"{t['W']} -> {t['to']}" if W else f"{t['kappa']:g} -> {t['to']:g} at W = {t['W']}")
+    return f"{t['varied']} = {span}" if named else span
+
+
 def trend_markdown(groups) -> str:
     """The groups of :func:`trend` (all in W or all in kappa) as a markdown table."""
     if not groups:
@@ -446,9 +454,7 @@ def trend_markdown(groups) -> str:
              rf"larger \|shift\| at the larger {what} | mean of sign(c) z | the same, t tails |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for t in groups:
-        span = (f"{t['W']} -> {t['to']}" if what == "W" else
-                f"{t['kappa']:g} -> {t['to']:g} at W = {t['W']}")
-        lines.append(f"| {t['estimator']} | {span} | {t['n']} | "
+        lines.append(f"| {t['estimator']} | {_trend_span(t)} | {t['n']} | "
                      f"{t['chi2']:.1f} ({t['p']:.2g}) | {t['chi2_t']:.1f} ({t['p_t']:.2g}) | "
                      f"{t['larger']} of {t['n']} (p = {t['p_larger']:.2g}) | "
                      f"{t['mean_zs']:+.2f} ± {t['mean_zs_sem']:.2f} | "
@@ -751,12 +757,10 @@ def main(argv=None) -> int:
               f"{f(s['stress_drop'], s['stress_drop_sem']):>15} "
               f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']):>16}")
     for t in size_trend(comp) + kappa_trend(comp):
-        span, at = ((f"W = {t['W']} -> {t['to']}", f"W = {t['to']}") if t["varied"] == "W" else
-                    (f"kappa = {t['kappa']:g} -> {t['to']:g} at W = {t['W']}",
-                     f"kappa = {t['to']:g}"))
-        print(f"shift against {t['varied']}, {t['estimator']}, {span}: {t['n']} pairs, "
-              f"chi^2 = {t['chi2']:.1f} (p = {t['p']:.2g}; t tails {t['chi2_t']:.1f}, "
-              f"p = {t['p_t']:.2g}), larger |shift| at {at} in {t['larger']} "
+        print(f"shift against {t['varied']}, {t['estimator']}, {_trend_span(t, True)}: "
+              f"{t['n']} pairs, chi^2 = {t['chi2']:.1f} (p = {t['p']:.2g}; t tails "
+              f"{t['chi2_t']:.1f}, p = {t['p_t']:.2g}), larger |shift| at "
+              f"{t['varied']} = {t['to']:g} in {t['larger']} "
               f"(sign test p = {t['p_larger']:.2g}), "
               f"mean sign(c) z = {t['mean_zs']:+.2f} +- {t['mean_zs_sem']:.2f} "
               f"(t tails {t['mean_zt']:+.2f})")
