@@ -13,6 +13,13 @@ from .newton import newton
 from .precond import available_backends
 from .result import MESSAGES, RelaxResult, Status
 
+# The Newton step cap.  Measured (docs/performance.md, session 14): after a cut in a nearly
+# floppy network the state can slide along a mechanism for 1000-2000 LM steps (energy falling
+# by ~1e-12 per step, max |f| ~ 1e-9) before it snaps into the minimum; a cap of 1000 stopped
+# those slides short and the severing driver's retry from the start by kappa continuation then
+# often ended unconverged.  Relaxations that converge within the cap are not affected.
+NEWTON_MAXITER = 5000
+
 METHODS = ("newton", "fire", "fire2", "lbfgs")
 PRECONDITIONERS = ("auto", "factor", "ldl", "qdldl", "superlu", "amg", "jacobi")
 
@@ -99,7 +106,8 @@ def relax(model, x0, *, ftol=1e-10, method="newton", preconditioner="auto", maxi
     preconditioner : 'auto' (= 'factor', see :func:`choose_preconditioner`), 'factor'
         (sparse LDL^T with the fastest backend installed: ldl, else qdldl, else SuperLU),
         'ldl', 'qdldl' or 'superlu' (that backend), 'amg', 'jacobi' (Newton only).
-    maxiter : Newton iterations (default 1000) or FIRE/L-BFGS steps (default 200000).
+    maxiter : Newton iterations (default :data:`NEWTON_MAXITER` = 5000) or FIRE/L-BFGS
+        steps (default 200000).
     state : :class:`SolverState` from a previous result (``res.state``) to warm-start the
         linear algebra; it is checked for compatibility and rebuilt when needed.
     callback : ``callback(intermediate_result)`` after each iteration; raising
@@ -186,7 +194,7 @@ def _relax(model, x0, ftol, method, preconditioner, maxiter, state, callback, ch
     kind = choose_preconditioner(model, preconditioner)
     if kind == "factor" and preconditioner != kind and preconditioner != "auto":
         options["factor_backend"] = preconditioner  # 'ldl', 'qdldl' or 'superlu'
-    maxiter = 1000 if maxiter is None else maxiter
+    maxiter = NEWTON_MAXITER if maxiter is None else maxiter
     if kappa_continuation and fm0 >= ftol and getattr(model, "kappa", 0) > 0:
         # measured: the geodesic LM phase refactorises too often on cold starts (W = 64
         # continuation 12 s vs 7 s with the trust-region step); keep the trust region there
