@@ -41,7 +41,7 @@ import numpy as np
 from . import __version__
 from .lattice import triangular_lattice
 from .network import Network
-from .records import RECORD_DTYPE, array_to_rows, records_to_array
+from .records import RECORD_DTYPE, array_to_rows, records_to_array, upgradable
 
 NETWORK_FORMAT = "quasistatic.network"
 
@@ -461,7 +461,7 @@ class RunFile:
         with open_h5(self.path, "resume") as f:
             if "checkpoint" not in f:
                 raise ValueError(f"resume: {self.path!r} has no checkpoint")
-            if f["events"].dtype != RECORD_DTYPE:
+            if not upgradable(f["events"].dtype):
                 raise ValueError(f"resume: {self.path!r} was written with another record "
                                  f"layout (package {stored.get('package_version')}); it can "
                                  f"be read but not continued by this version")
@@ -514,6 +514,25 @@ class RunFile:
         g.create_dataset("active", shape=(0, M), maxshape=(None, M), chunks=(1, M),
                          dtype=bool, compression="gzip")
 
+    @staticmethod
+    def _widen_events(f):
+        """Rewrite ``events`` in :data:`RECORD_DTYPE` (a resume checked :func:`upgradable`);
+        it runs inside :meth:`_commit`, on the copy, so a crash leaves the old file whole."""
+        old = f["events"]
+        data, attrs = old[()], dict(old.attrs)
+        del f["events"]
+        ev = f.create_dataset("events", shape=data.shape, maxshape=(None,), chunks=(256,),
+                              dtype=RECORD_DTYPE)
+        new = np.zeros(data.shape, dtype=RECORD_DTYPE)
+        for name in RECORD_DTYPE.names:
+            new[name] = data[name]
+        ev[...] = new
+        from .records import COLUMNS
+        attrs.update(units=json.dumps({c[0]: c[2] for c in COLUMNS}),
+                     column_descriptions=json.dumps({c[0]: c[3] for c in COLUMNS}))
+        ev.attrs.update(attrs)
+        return ev
+
     def _commit(self, edit, *, fresh_network=None):
         """Copy (or, with ``fresh_network``, create), edit the copy, rename it over the
         original: the file on disk is never half-written."""
@@ -536,6 +555,8 @@ class RunFile:
 
     def _append_rows(self, f, rows, pruned):
         ev = f["events"]
+        if ev.dtype != RECORD_DTYPE:  # resumed from an older (narrower) layout: widen it
+            ev = self._widen_events(f)
         n0 = ev.shape[0]
         if n0 > self.n_written:  # resumed: drop rows written after the checkpoint
             n0 = self.n_written

@@ -40,7 +40,7 @@ COLUMNS = [
     ("bend_fraction", "f8", "1", "H_bend/H_total"),
     ("nonaffinity", "f8", "1", "nonaffinity Gamma of the relaxed positions"),
     ("fmax", "f8", "mu", "largest force component left by the relaxation"),
-    ("solver", "S16", "", "method the relaxation used"),
+    ("solver", "S32", "", "method the relaxation used (up to 32 ASCII characters)"),
     ("nit", "i8", "", "solver iterations"),
     ("cg_iters", "i8", "", "inner conjugate-gradient iterations"),
     ("relax_time", "f8", "s", "wall time of the relaxation (not reproducible)"),
@@ -60,6 +60,10 @@ RECORD_DTYPE = np.dtype(RECORD_FIELDS)
 #: column -> unit, and column -> description (for files and help texts)
 UNITS = {name: unit for name, _, unit, _ in COLUMNS}
 DESCRIPTIONS = {name: text for name, _, _, text in COLUMNS}
+#: bytes of the ``solver`` label; the longest label the solvers compose,
+#: ``'fire2+newton+retry+rescue'``, has 25.  Files written before session 16 hold 16 bytes
+#: (``'+rescue'`` cut off); :func:`upgradable` says which older layouts a resume widens.
+SOLVER_WIDTH = RECORD_DTYPE["solver"].itemsize
 #: the columns that hold the mechanics of a relaxed state (NaN where ``relaxed == 0``)
 MECHANICS = ["sigma_xx", "sigma_xy", "sigma_yx", "sigma_yy", "H_stretch", "H_bend",
              "H_total", "bend_fraction", "nonaffinity", "fmax", "sigma_mode", "F_yy"]
@@ -75,11 +79,35 @@ def records_to_array(rows: list[dict]) -> np.ndarray:
     out = np.zeros(len(rows), dtype=RECORD_DTYPE)
     for name in RECORD_DTYPE.names:
         if name == "solver":
-            out[name] = [str(r.get(name, "")).encode()[:16] for r in rows]
+            labels = [str(r.get(name, "")).encode("ascii") for r in rows]
+            long = [b for b in labels if len(b) > SOLVER_WIDTH]
+            if long:  # numpy would cut it silently; a label is never worth a lost run
+                raise ValueError(f"solver label {long[0].decode()!r} is longer than the "
+                                 f"record's {SOLVER_WIDTH} bytes")
+            out[name] = labels
         else:
             out[name] = [r.get(name, np.nan if RECORD_DTYPE[name].kind == "f" else 0)
                          for r in rows]
     return out
+
+
+def upgradable(dtype: np.dtype) -> bool:
+    """True if a file's ``events`` layout ``dtype`` differs from :data:`RECORD_DTYPE` only by
+    a narrower ``solver`` column (the 16 bytes of files before session 16), so that a resume
+    can rewrite it in the current layout without losing a value."""
+    dtype = np.dtype(dtype)
+    if dtype == RECORD_DTYPE:
+        return True
+    if dtype.names != RECORD_DTYPE.names:
+        return False
+    for name in dtype.names:
+        a, b = dtype[name], RECORD_DTYPE[name]
+        if name == "solver":
+            if not (a.kind == "S" and a.itemsize <= b.itemsize):
+                return False
+        elif a != b:
+            return False
+    return True
 
 
 def array_to_rows(ev: np.ndarray) -> list[dict]:

@@ -485,6 +485,71 @@ def test_record_schema_lives_in_one_module():
     assert "from ." not in src and "import quasistatic" not in src
 
 
+def _rewrite_events(path, dtype):
+    """Rewrite a run file's ``events`` in another layout ``dtype`` (an older version's)."""
+    with h5py.File(path, "a") as f:
+        data, attrs = f["events"][()], dict(f["events"].attrs)
+        del f["events"]
+        old = np.zeros(data.shape, dtype=dtype)
+        for name in dtype.names:
+            old[name] = data[name]
+        ev = f.create_dataset("events", data=old, maxshape=(None,), chunks=(256,))
+        ev.attrs.update(attrs)
+
+
+def test_solver_labels_fit_and_long_ones_are_refused():
+    from quasistatic.records import SOLVER_WIDTH, records_to_array
+
+    # the longest label the driver composes: FIRE hand-over, the driver's retry, the rescue
+    label = "fire2+newton+retry+rescue"
+    assert records_to_array([dict(solver=label)])["solver"][0].decode() == label
+    with pytest.raises(ValueError, match="longer than the record's 32 bytes"):
+        records_to_array([dict(solver="x" * (SOLVER_WIDTH + 1))])
+
+
+def test_resume_widens_a_pre_session_16_file_and_refuses_other_layouts(tmp_path):
+    """Files before session 16 stored ``solver`` in 16 bytes; a resume rewrites them in the
+    current layout (same rows, same run) and refuses any other difference."""
+    from quasistatic.records import upgradable
+
+    kw = dict(W=10, z0=3.9, gamma=0.2, kappa=1e-3, z_min=3.2, seed=4, c=-50.0,
+              checkpoint_every=6)
+    full = sever(**kw)
+
+    def crash(row):
+        if row["event"] == 9:
+            raise _Abort
+
+    old16 = np.dtype([(n, "S16" if n == "solver" else RECORD_DTYPE[n])
+                      for n in RECORD_DTYPE.names])
+    part = tmp_path / "part.h5"
+    with pytest.raises(_Abort):
+        sever(**kw, out=part, callback=crash)
+    _rewrite_events(part, old16)
+    assert read_run(part)["events"].dtype == old16 and upgradable(old16)
+    res = sever(out=part, resume=True)
+    assert differing_columns(full.records, res.records) == []
+    stored = read_run(part)["events"]
+    assert stored.dtype == RECORD_DTYPE
+    assert differing_columns(full.records, stored) == []
+    with h5py.File(part, "r") as f:
+        assert "32 ASCII" in json.loads(f["events"].attrs["column_descriptions"])["solver"]
+
+    # another difference (an integer column narrowed, a column missing) is refused, untouched
+    for name, dt in [("nit_i4", np.dtype([(n, "i4" if n == "nit" else RECORD_DTYPE[n])
+                                          for n in RECORD_DTYPE.names])),
+                     ("no_F_yy", np.dtype([(n, RECORD_DTYPE[n]) for n in RECORD_DTYPE.names
+                                           if n != "F_yy"]))]:
+        p = tmp_path / f"{name}.h5"
+        with pytest.raises(_Abort):
+            sever(**kw, out=p, callback=crash)
+        _rewrite_events(p, dt)
+        assert not upgradable(dt)
+        with pytest.raises(ValueError, match="^resume: .* another record layout"):
+            sever(out=p, resume=True)
+        assert read_run(p)["events"].dtype == dt
+
+
 @pytest.mark.slow
 def test_twenty_random_sigkills_per_configuration(tmp_path):
     """The study of validation/kill_resume.py: 20 SIGKILLs at random moments (a quarter
