@@ -81,7 +81,7 @@ def records_to_array(rows: list[dict]) -> np.ndarray:
         if name == "solver":
             labels = [str(r.get(name, "")).encode("ascii") for r in rows]
             long = [b for b in labels if len(b) > SOLVER_WIDTH]
-            if long:  # numpy would cut it silently; a label is never worth a lost run
+            if long:  # numpy would cut it silently; a label that does not fit fails the tests
                 raise ValueError(f"solver label {long[0].decode()!r} is longer than the "
                                  f"record's {SOLVER_WIDTH} bytes")
             out[name] = labels
