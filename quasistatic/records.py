@@ -61,7 +61,7 @@ RECORD_DTYPE = np.dtype(RECORD_FIELDS)
 UNITS = {name: unit for name, _, unit, _ in COLUMNS}
 DESCRIPTIONS = {name: text for name, _, _, text in COLUMNS}
 #: bytes of the ``solver`` label; the longest label the solvers compose,
-#: ``'fire2+newton+retry+rescue'``, has 25.  Files written before session 16 hold 16 bytes
+#: ``'fire2+newton+rescue+retry'``, has 25.  Files written before session 16 hold 16 bytes
 #: (``'+rescue'`` cut off); :func:`upgradable` says which older layouts a resume widens.
 SOLVER_WIDTH = RECORD_DTYPE["solver"].itemsize
 #: the columns that hold the mechanics of a relaxed state (NaN where ``relaxed == 0``)

@@ -500,8 +500,8 @@ def _rewrite_events(path, dtype):
 def test_solver_labels_fit_and_long_ones_are_refused():
     from quasistatic.records import SOLVER_WIDTH, records_to_array
 
-    # the longest label the driver composes: FIRE hand-over, the driver's retry, the rescue
-    label = "fire2+newton+retry+rescue"
+    # the longest label the driver composes: FIRE hand-over, the rescue, then the driver's retry
+    label = "fire2+newton+rescue+retry"
     assert records_to_array([dict(solver=label)])["solver"][0].decode() == label
     with pytest.raises(ValueError, match="longer than the record's 32 bytes"):
         records_to_array([dict(solver="x" * (SOLVER_WIDTH + 1))])
