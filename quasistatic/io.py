@@ -495,13 +495,7 @@ class RunFile:
         # F_yy relaxes, per row in the column F_yy)
         f.attrs["F"] = np.asarray(net.F_matrix, dtype=float)
         write_network(f.create_group("network0"), net)
-        ev = f.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(256,),
-                              dtype=RECORD_DTYPE)
-        # self-describing columns (as the shear records): JSON maps column -> unit / meaning
-        from .records import COLUMNS
-        ev.attrs["description"] = "the record: one row per event (row 0: the initial state)"
-        ev.attrs["units"] = json.dumps({c[0]: c[2] for c in COLUMNS})
-        ev.attrs["column_descriptions"] = json.dumps({c[0]: c[3] for c in COLUMNS})
+        self._create_events(f, np.zeros(0, dtype=RECORD_DTYPE))
         f.create_dataset("pruned_offsets", data=np.zeros(1, np.int64), maxshape=(None,),
                          chunks=(1024,))
         f.create_dataset("pruned_bonds", shape=(0,), maxshape=(None,), chunks=(1024,),
@@ -515,23 +509,23 @@ class RunFile:
                          dtype=bool, compression="gzip")
 
     @staticmethod
-    def _widen_events(f):
-        """Rewrite ``events`` in :data:`RECORD_DTYPE` (a resume checked :func:`upgradable`);
-        it runs inside :meth:`_commit`, on the copy, so a crash leaves the old file whole."""
-        old = f["events"]
-        data, attrs = old[()], dict(old.attrs)
-        del f["events"]
-        ev = f.create_dataset("events", shape=data.shape, maxshape=(None,), chunks=(256,),
-                              dtype=RECORD_DTYPE)
-        new = np.zeros(data.shape, dtype=RECORD_DTYPE)
-        for name in RECORD_DTYPE.names:
-            new[name] = data[name]
-        ev[...] = new
+    def _create_events(f, data):
+        """The ``events`` dataset of :data:`RECORD_DTYPE` holding ``data``, with self-describing
+        columns (as the shear records): JSON maps column -> unit / meaning."""
         from .records import COLUMNS
-        attrs.update(units=json.dumps({c[0]: c[2] for c in COLUMNS}),
-                     column_descriptions=json.dumps({c[0]: c[3] for c in COLUMNS}))
-        ev.attrs.update(attrs)
+        ev = f.create_dataset("events", data=data, maxshape=(None,), chunks=(256,))
+        ev.attrs["description"] = "the record: one row per event (row 0: the initial state)"
+        ev.attrs["units"] = json.dumps({c[0]: c[2] for c in COLUMNS})
+        ev.attrs["column_descriptions"] = json.dumps({c[0]: c[3] for c in COLUMNS})
         return ev
+
+    def _widen_events(self, f):
+        """Rewrite ``events`` in :data:`RECORD_DTYPE` (a resume checked :func:`upgradable`:
+        the same fields in the same order, so the cast keeps every value); it runs inside
+        :meth:`_commit`, on the copy, so a crash leaves the old file whole."""
+        data = f["events"][()].astype(RECORD_DTYPE)
+        del f["events"]
+        return self._create_events(f, data)
 
     def _commit(self, edit, *, fresh_network=None):
         """Copy (or, with ``fresh_network``, create), edit the copy, rename it over the
