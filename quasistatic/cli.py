@@ -30,7 +30,7 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 
 SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
                 "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",
                 "checkpoint_every", "ftol", "method", "preconditioner", "on_fail", "z_convention",
-                "mode", "event_ftol")
+                "mode", "event_ftol", "threads")
 
 
 def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
@@ -66,6 +66,13 @@ def _check_solver_args(args):
     from .solvers.relax import _validate
 
     _validate(args.ftol, args.method, args.preconditioner, None)
+    if getattr(args, "threads", 1) not in (1, 2):
+        raise ValueError(f"threads must be 1 or 2, got threads={args.threads}")
+
+
+THREADS_HELP = ("threads of the factorisations: 1 (default) or 2, for one run on an idle "
+                "machine (0.84-0.97x the wall time per step at W = 64, 0.86x at W = 128; not "
+                "in sweeps, which run a process per core)")
 
 
 def _z_convention_arg(g):
@@ -504,6 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--ftol", type=float, default=1e-10, help="max |force| at convergence (default 1e-10)")
     r.add_argument("--method", default="newton", help="newton | fire | fire2 | lbfgs (default newton)")
     r.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
+    r.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     r.add_argument("--json", metavar="OUT.json", help="also write the observables to a file")
     r.add_argument("--save", metavar="NET.h5", help="write the relaxed network to HDF5")
     r.set_defaults(func=cmd_relax)
@@ -592,6 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "|force| (0 or in [ftol, 1e-2]; an approximation of the kinetics, "
                          "measured in docs/performance.md); records use --ftol (default 0: "
                          "every event relaxed to --ftol and recorded)")
+    sv.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     sv.add_argument("--on-fail", default="raise", choices=["raise", "flag"],
                     help="a relaxation that does not converge stops the run (raise) or is "
                          "recorded with converged=0 (flag)")
@@ -613,6 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--ftol", type=float, default=1e-10, help="max |force| (default 1e-10)")
     sh.add_argument("--method", default="newton", help="newton | fire | fire2")
     sh.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
+    sh.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     sh.add_argument("-o", "--out", default="shear.h5", help="HDF5 output (default shear.h5)")
     sh.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
     sh.add_argument("--no-plot", action="store_true", help="do not write figures")
@@ -673,7 +683,13 @@ def main(argv=None) -> int:
     from .severing import RelaxationError
 
     try:
-        return int(args.func(args) or 0)
+        if getattr(args, "threads", None) is None:  # a command that does not relax
+            return int(args.func(args) or 0)
+        from .solvers import using_threads
+
+        # (sever also takes it as SeverParams.threads, recorded in its file)
+        with using_threads(args.threads):
+            return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, PermissionError, IsADirectoryError,
             NotADirectoryError) as exc:  # (a TypeError here would be a bug: not caught)
         print(f"quasistatic {args.command}: error: {exc}", file=sys.stderr)

@@ -374,7 +374,8 @@ RUN_FORMAT = "quasistatic.sever"
 #: parameters a resumed run must share with the stored one (stop conditions may change)
 RESUME_KEYS = ("W", "z0", "gamma", "kappa", "mu", "c", "alpha0", "seed", "ftol", "method",
                "preconditioner", "record_every", "record_dz", "checkpoint_every",
-               "snapshot_every", "z_convention", "mode", "local_first", "event_ftol")
+               "snapshot_every", "z_convention", "mode", "local_first", "event_ftol",
+               "threads")
 
 
 def _plain(v):
@@ -451,6 +452,7 @@ class RunFile:
         stored.setdefault("mode", "shear")  # runs recorded before the modes existed
         stored.setdefault("local_first", 0)  # runs recorded before the option existed
         stored.setdefault("event_ftol", 0.0)
+        stored.setdefault("threads", 1)  # runs recorded before two threads existed
         mine = self.params.to_dict()
         for k in RESUME_KEYS:
             if k not in stored:

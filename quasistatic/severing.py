@@ -92,7 +92,7 @@ ALPHA0_RANGE = (1e-100, 1e100)
 #: the largest event_ftol accepted [mu]
 EVENT_FTOL_MAX = 1e-2
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
-              "checkpoint_every", "local_first")
+              "checkpoint_every", "local_first", "threads")
 STR_FIELDS = ("method", "preconditioner", "on_fail")
 
 
@@ -136,7 +136,11 @@ class SeverParams:
     ``local_first`` (integer R >= 1, Newton only; 0 = off, the default) relaxes the nodes
     within R bonds of the bonds removed since the last relaxation first, the rest frozen,
     then the whole network (:func:`quasistatic.local.relax_local_first`; measured in
-    docs/performance.md, "Session 5").
+    docs/performance.md, "Session 5"); ``threads`` (1, the default, or 2) for the
+    factorisations and solves (:func:`quasistatic.solvers.set_threads`: one run on an idle
+    machine: 0.84-0.97x the wall time per Newton step at W = 64 and 0.86x at W = 128,
+    docs/performance.md, "Session 17"; the minima differ by rounding from those of one
+    thread).
     Output: ``snapshot_every`` events (0 = none), ``checkpoint_every`` events (also the
     events at which the solver starts afresh, with or without a file).
     """
@@ -165,6 +169,7 @@ class SeverParams:
     mode: str = "shear"
     local_first: int = 0
     event_ftol: float = 0.0
+    threads: int = 1
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
@@ -217,6 +222,7 @@ class SeverParams:
             raise ValueError(f"preconditioner must be one of {', '.join(PRECONDITIONERS)}, "
                              f"got preconditioner={self.preconditioner!r}")
         self.local_first = _integer("local_first", self.local_first, 0)
+        self.threads = _integer("threads", self.threads, 1, 2)
         if self.local_first and self.method != "newton":
             raise ValueError(f"local_first (R >= 1) needs method='newton', got "
                              f"method={self.method!r}; local_first=0 turns it off")
@@ -474,6 +480,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     stored.setdefault("mode", "shear")  # runs recorded before the modes existed
     stored.setdefault("local_first", 0)  # runs recorded before the option existed
     stored.setdefault("event_ftol", 0.0)
+    stored.setdefault("threads", 1)  # runs recorded before two threads existed
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
@@ -552,6 +559,7 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
         the current event was finished and the rows written (see the class).
     """
     from .io import RunFile, check_output_path
+    from .solvers import using_threads
 
     if params is not None and not isinstance(params, SeverParams):
         raise TypeError(f"params must be a SeverParams, got {type(params).__name__}")
@@ -576,7 +584,7 @@ def sever(params: SeverParams | None = None, *, out=None, resume: bool = False,
     if out is not None:
         run_file = RunFile(out, p, resume=resume)  # the lock; loads the checkpoint
     try:
-        with _graceful_signals(out is not None) as sig:
+        with _graceful_signals(out is not None) as sig, using_threads(p.threads):
             return _run(p, run_file, out, callback, progress, sig)
     finally:
         if run_file is not None:

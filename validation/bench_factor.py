@@ -10,6 +10,9 @@ CHOLMOD when scikit-sparse is installed, for comparison only), and the ratios to
     python validation/bench_factor.py --W 64
     python validation/bench_factor.py --W 128 --state affine
 
+The compiled LDL^T is also timed on two threads (``ldl x2``, :func:`quasistatic.solvers.
+set_threads`), with its ratios to one thread: meaningful on an otherwise idle machine only.
+
 When ``pypardiso`` (MKL PARDISO, a PyPI wheel on x86_64; not a dependency) is installed it
 is timed too, on the same matrix, one MKL thread: symmetric indefinite (``mtype = -2``),
 METIS ordering, no scaling or matching (so that its inertia, ``iparm(22)/(23)``, is the
@@ -28,6 +31,7 @@ import quasistatic as q
 from quasistatic.solvers import relax
 from quasistatic.solvers.assembly import HessianAssembler, add_diag
 from quasistatic.solvers.minimum import curvature_shift, reduced_dofs
+from quasistatic.solvers import using_threads
 from quasistatic.solvers.precond import Factor, available_backends
 
 
@@ -68,6 +72,20 @@ def main(argv=None):
         print(f"  {backend:8s} new {1e3 * t_new:7.2f} ms  refactor {1e3 * t_re:7.2f} ms  "
               f"solve {1e3 * t_solve:6.3f} ms  nnz(factor) {F.nnz}  n_neg {F.n_neg}  "
               f"residual {res:.1e}")
+    if "ldl" in rows:  # the same backend on two threads (quasistatic.solvers.set_threads)
+        with using_threads(2):
+            t_new, F = best(lambda: Factor(A, backend="ldl"), a.repeat)
+            t_re, F2 = best(lambda: Factor(A, symbolic=F.symbolic, backend="ldl"), a.repeat)
+            t_solve, z = best(lambda: F2.solve(b), a.repeat)
+        res = np.linalg.norm(A @ z - b) / np.linalg.norm(b)
+        split = F.symbolic.split
+        r = [x / y for x, y in zip((t_new, t_re, t_solve), rows["ldl"])]
+        print(f"  ldl x2   new {1e3 * t_new:7.2f} ms  refactor {1e3 * t_re:7.2f} ms  "
+              f"solve {1e3 * t_solve:6.3f} ms  n_neg {F.n_neg}  residual {res:.1e}  "
+              f"(subtrees {split[0] if split else '-'} / "
+              f"{split[1] - split[0] if split else '-'}, separator "
+              f"{F.n - split[1] if split else '-'}; two threads / one: new {r[0]:.2f}, "
+              f"refactor {r[1]:.2f}, solve {r[2]:.2f})")
     try:
         from sksparse.cholmod import analyze
     except ImportError:

@@ -12,6 +12,7 @@ call to reuse the preconditioner across severing events.  Modules: :mod:`.newton
 assembly), :mod:`.minimum` (translation pinning, inertia test), :mod:`.result`.
 """
 from .fire import fire
+from .ldl import get_threads, set_threads, using_threads
 from .minimum import check_minimum, reduced_dofs
 from .newton import newton, steihaug
 from .relax import METHODS, PRECONDITIONERS, choose_preconditioner, relax

@@ -29,6 +29,7 @@ except ImportError:  # pragma: no cover - pymetis is a dependency; AMD stays the
     _pymetis = None
 
 BACKENDS = ("ldl", "qdldl", "superlu")
+SPLIT_UFACTOR = 100  # METIS imbalance (1/1000) of the second ordering tried for two threads
 
 
 def available_backends() -> tuple:
@@ -50,14 +51,16 @@ def default_backend() -> str:
     return "qdldl" if _qdldl is not None else "superlu"
 
 
-def fill_ordering(A) -> tuple[np.ndarray, str]:
+def fill_ordering(A, ufactor=None) -> tuple[np.ndarray, str]:
     """A fill-reducing ordering of the symmetric CSR ``A``: ``(perm, name)``.
 
     Nested dissection (METIS through pymetis) when installed, else qdldl's AMD, else
     SuperLU's minimum degree on ``A^T + A``.  Measured on the W = 128 severing Hessian
     (n = 31k): nested dissection leaves 15 % less fill than AMD and makes the compiled
     factorisation 2.2x faster than with AMD (docs/performance.md).  Computed once per
-    sparsity pattern (about 0.1 s at W = 64).
+    sparsity pattern (about 0.1 s at W = 64).  ``ufactor``: METIS's allowed imbalance of
+    each bisection, in 1/1000 (None: METIS's default, 200 for nested dissection); a
+    smaller one balances the two subtrees that two threads factorise (:mod:`.ldl`).
     """
     n = A.shape[0]
     if _pymetis is not None and n > 2:
@@ -67,7 +70,11 @@ def fill_ordering(A) -> tuple[np.ndarray, str]:
         G.sort_indices()
         try:
             adj = _pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
-            perm, _ = _pymetis.nested_dissection(adjacency=adj)
+            opts = None
+            if ufactor is not None:
+                opts = _pymetis.Options()
+                opts.ufactor = int(ufactor)
+            perm, _ = _pymetis.nested_dissection(adjacency=adj, options=opts)
         except (AttributeError, TypeError):  # older pymetis: the C-like arguments
             perm, _ = _pymetis.nested_dissection(xadj=G.indptr, adjncy=G.indices)
         return np.asarray(perm, dtype=np.int64), "metis-nd"
@@ -166,8 +173,16 @@ class Factor:
         self.symmetric = self.n_neg is not None
 
     def _init_ldl(self, A, sym, probe):
-        if not (isinstance(sym, _ldl.Symbolic) and sym.matches(A)):
-            sym = _ldl.Symbolic(A, fill_ordering(A)[0])
+        threads = _ldl.get_threads()
+        if not (isinstance(sym, _ldl.Symbolic) and sym.matches(A) and sym.threads == threads):
+            sym = _ldl.Symbolic(A, fill_ordering(A)[0], threads=threads)
+            if sym.split is not None and _pymetis is not None:
+                # METIS's default bisection may leave one subtree with 60 % of the work
+                # (measured at W = 64): a tighter one, if its two-thread cost is lower
+                tight = _ldl.Symbolic(A, fill_ordering(A, ufactor=SPLIT_UFACTOR)[0],
+                                      threads=threads)
+                if tight.split is not None and tight.split_cost < sym.split_cost:
+                    sym = tight
         self.symbolic = sym
         F = self._ldl = _ldl.LDL(A, sym, probe=probe)
         self.failed = F.failed
