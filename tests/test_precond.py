@@ -155,3 +155,63 @@ def test_relax_backends_reach_the_same_minimum():
         assert r.success, (p, r.message)
     Eq, Es = out["qdldl"].energy, out["superlu"].energy
     assert abs(Eq - Es) <= 1e-10 * abs(Es)
+
+
+def _grid(n):
+    """The pattern of a 2D n x n grid Laplacian (n^2 unknowns), for orderings."""
+    e = np.ones(n)
+    T = sp.diags([-e[:-1], 2 * e, -e[:-1]], [-1, 0, 1])
+    return sp.csr_matrix(sp.kron(T, sp.eye(n)) + sp.kron(sp.eye(n), T))
+
+
+def test_a_sigterm_that_metis_swallowed_is_sent_again(monkeypatch):
+    # METIS traps SIGTERM during its call and fails instead; the ordering is computed again
+    # and the signal re-sent, so that a run's graceful stop still sees it
+    import signal
+
+    A = _grid(6)
+    real = pc._pymetis.nested_dissection
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("Caught an unknown exception!")
+        return real(*a, **k)
+
+    seen = []
+    old = signal.signal(signal.SIGTERM, lambda s, f: seen.append(s))
+    try:
+        monkeypatch.setattr(pc._pymetis, "nested_dissection", flaky)
+        perm, name = pc.fill_ordering(A)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert name == "metis-nd" and sorted(perm) == list(range(36)) and len(calls) == 2
+    assert seen == [signal.SIGTERM]
+    # an error of METIS's own repeats and is raised
+    monkeypatch.setattr(pc._pymetis, "nested_dissection",
+                        lambda *a, **k: (_ for _ in ()).throw(RuntimeError("METIS_ERROR")))
+    with pytest.raises(RuntimeError, match="METIS_ERROR"):
+        pc.fill_ordering(A)
+
+
+def test_an_external_sigterm_during_orderings_reaches_python():
+    # a real SIGTERM from another process while orderings run (some of it inside METIS):
+    # no exception escapes and Python's handler sees the signal
+    import os
+    import signal
+    import subprocess
+    import time
+
+    A = _grid(120)
+    seen = []
+    old = signal.signal(signal.SIGTERM, lambda s, f: seen.append(s))
+    try:
+        killer = subprocess.Popen(["sh", "-c", f"sleep 0.4; kill -TERM {os.getpid()}"])
+        t0 = time.time()
+        while not seen and time.time() - t0 < 30:
+            pc.fill_ordering(A)
+        killer.wait()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert seen == [signal.SIGTERM]

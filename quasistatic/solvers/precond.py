@@ -6,6 +6,8 @@ how the solvers test for a minimum and find directions of negative curvature.
 """
 from __future__ import annotations
 
+import os
+import signal
 import time
 import warnings
 import weakref
@@ -69,14 +71,14 @@ def fill_ordering(A, ufactor=None) -> tuple[np.ndarray, str]:
         G.eliminate_zeros()
         G.sort_indices()
         try:
-            adj = _pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
-            opts = None
-            if ufactor is not None:
-                opts = _pymetis.Options()
-                opts.ufactor = int(ufactor)
-            perm, _ = _pymetis.nested_dissection(adjacency=adj, options=opts)
-        except (AttributeError, TypeError):  # older pymetis: the C-like arguments
-            perm, _ = _pymetis.nested_dissection(xadj=G.indptr, adjncy=G.indices)
+            perm = _metis_nd(G, ufactor)
+        except RuntimeError:
+            # METIS (its GKlib) traps SIGTERM while it runs and returns an error instead:
+            # a SIGTERM meant for a run's graceful stop (seen in the test suite).  A METIS
+            # error of its own repeats, so order again, and send the signal again now that
+            # Python's handler is back in place
+            perm = _metis_nd(G, ufactor)
+            os.kill(os.getpid(), signal.SIGTERM)
         return np.asarray(perm, dtype=np.int64), "metis-nd"
     if _qdldl is not None:
         _, _, p = _qdldl.Solver(sp.triu(A, format="csc"), upper=True).factors()
@@ -84,6 +86,19 @@ def fill_ordering(A, ufactor=None) -> tuple[np.ndarray, str]:
     lu = sla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                   options=_SLU_OPTS)
     return np.argsort(lu.perm_c).astype(np.int64), "mmd"
+
+
+def _metis_nd(G, ufactor):
+    try:
+        adj = _pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
+        opts = None
+        if ufactor is not None:
+            opts = _pymetis.Options()
+            opts.ufactor = int(ufactor)
+        perm, _ = _pymetis.nested_dissection(adjacency=adj, options=opts)
+    except (AttributeError, TypeError):  # older pymetis: the C-like arguments
+        perm, _ = _pymetis.nested_dissection(xadj=G.indptr, adjncy=G.indices)
+    return perm
 
 
 class _QdldlPool:
