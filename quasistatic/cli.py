@@ -66,8 +66,6 @@ def _check_solver_args(args):
     from .solvers.relax import _validate
 
     _validate(args.ftol, args.method, args.preconditioner, None)
-    if getattr(args, "threads", 1) not in (1, 2):
-        raise ValueError(f"threads must be 1 or 2, got threads={args.threads}")
 
 
 THREADS_HELP = ("threads of the factorisations: 1 (default) or 2, for one run on an idle "
@@ -687,7 +685,8 @@ def main(argv=None) -> int:
             return int(args.func(args) or 0)
         from .solvers import using_threads
 
-        # (sever also takes it as SeverParams.threads, recorded in its file)
+        # checked here, before any work (sever also takes it as SeverParams.threads,
+        # recorded in its file)
         with using_threads(args.threads):
             return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, PermissionError, IsADirectoryError,

@@ -168,3 +168,13 @@ def test_sever_with_two_threads_is_reproducible_and_records_it(small_split, tmp_
     with pytest.raises(ValueError, match="threads differs"):
         qs.sever(out=tmp_path / "a.h5", resume=True, threads=1, max_events=20,
                  progress=False)
+
+
+@pytest.mark.parametrize("command", ["relax", "shear", "sever"])
+def test_cli_refuses_other_thread_counts_before_any_work(command, tmp_path, capsys):
+    from quasistatic.cli import main
+
+    out = tmp_path / "x.h5"
+    assert main([command, "--W", "8", "--threads", "3", "-o", str(out)]) == 2
+    assert "threads must be 1 or 2, got threads=3" in capsys.readouterr().err
+    assert not out.exists()
