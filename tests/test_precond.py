@@ -175,7 +175,8 @@ def test_a_sigterm_that_metis_swallowed_is_sent_again(monkeypatch):
 
     def flaky(*a, **k):
         calls.append(1)
-        if len(calls) == 1:
+        if len(calls) == 1:  # as METIS does: SIGTERM left blocked, then an error
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
             raise RuntimeError("Caught an unknown exception!")
         return real(*a, **k)
 
@@ -188,6 +189,7 @@ def test_a_sigterm_that_metis_swallowed_is_sent_again(monkeypatch):
         signal.signal(signal.SIGTERM, old)
     assert name == "metis-nd" and sorted(perm) == list(range(36)) and len(calls) == 2
     assert seen == [signal.SIGTERM]
+    assert signal.SIGTERM not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
     # an error of METIS's own repeats and is raised
     monkeypatch.setattr(pc._pymetis, "nested_dissection",
                         lambda *a, **k: (_ for _ in ()).throw(RuntimeError("METIS_ERROR")))
@@ -215,3 +217,5 @@ def test_an_external_sigterm_during_orderings_reaches_python():
     finally:
         signal.signal(signal.SIGTERM, old)
     assert seen == [signal.SIGTERM]
+    # and it is not left blocked (processes started from here would inherit that)
+    assert signal.SIGTERM not in signal.pthread_sigmask(signal.SIG_BLOCK, [])

@@ -260,19 +260,11 @@ def test_sweep_run_file_held_elsewhere_is_reported(tmp_path):
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signal_saves_rows_and_says_how_to_continue(tmp_path, reference, sig, code):
     run = tmp_path / "run.h5"
-    n_ref = len(read_run(reference)["events"])
-    for attempt in range(3):
-        if run.exists():
-            run.unlink()
-        proc = subprocess.Popen([*SEVER, *ARGS, "-o", str(run)], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=ENV)
-        assert wait_for(lambda: n_checkpointed(run) >= 7, proc)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=120)
-        # on a loaded machine this process may see the checkpoint only after the short run
-        # has finished, and the signal then comes too late: that attempt says nothing
-        if not (proc.returncode == 0 and len(read_run(run)["events"]) == n_ref):
-            break
+    proc = subprocess.Popen([*SEVER, *ARGS, "-o", str(run)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV)
+    assert wait_for(lambda: n_checkpointed(run) >= 7, proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
     assert "Traceback" not in err and f"stopped by {sig.name}" in err
     stored = read_run(run)

@@ -74,9 +74,11 @@ def fill_ordering(A, ufactor=None) -> tuple[np.ndarray, str]:
             perm = _metis_nd(G, ufactor)
         except RuntimeError:
             # METIS (its GKlib) traps SIGTERM while it runs and returns an error instead:
-            # a SIGTERM meant for a run's graceful stop (seen in the test suite).  A METIS
-            # error of its own repeats, so order again, and send the signal again now that
-            # Python's handler is back in place
+            # a SIGTERM meant for a run's graceful stop (seen in the test suite).  Its
+            # longjmp out of the handler leaves SIGTERM blocked in this thread (and in every
+            # process started from it), so unblock it; a METIS error of its own repeats, so
+            # order again; then send the signal again, to Python's handler, back in place
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
             perm = _metis_nd(G, ufactor)
             os.kill(os.getpid(), signal.SIGTERM)
         return np.asarray(perm, dtype=np.int64), "metis-nd"
