@@ -168,7 +168,6 @@ def _lt_solve_unit(n, Lp, Lend, Li, Lx, k, out):
     return out
 
 
-
 # --- two subtrees on two threads (split_ordering, set_threads) ---------------------
 # With the ordering [subtree A | subtree B | separator S] (a topological order of the
 # elimination tree in which no row of A reaches B or the other way), the rows of A and of B
