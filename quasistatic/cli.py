@@ -30,7 +30,7 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_RELAX_FAILED, EXIT_IO = 0, 1, 
 SEVER_FIELDS = ("W", "z0", "gamma", "kappa", "mu", "seed", "c", "alpha0", "z_min", "t_max",
                 "max_events", "sigma_min", "record_every", "record_dz", "snapshot_every",
                 "checkpoint_every", "ftol", "method", "preconditioner", "on_fail", "z_convention",
-                "mode", "event_ftol", "threads")
+                "mode", "event_ftol", "threads", "event_check")
 
 
 def _network_args(p: argparse.ArgumentParser, *, W=32, z=3.6, gamma=0.2, kappa=1e-5):
@@ -598,6 +598,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "|force| (0 or in [ftol, 1e-2]; an approximation of the kinetics, "
                          "measured in docs/performance.md); records use --ftol (default 0: "
                          "every event relaxed to --ftol and recorded)")
+    sv.add_argument("--no-event-check", dest="event_check", action="store_const", const=0,
+                    default=1,
+                    help="with --event-ftol: end the events between records at that max "
+                         "|force| without the minimum test (records are always tested; a "
+                         "further approximation, measured in docs/performance.md)")
     sv.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     sv.add_argument("--on-fail", default="raise", choices=["raise", "flag"],
                     help="a relaxation that does not converge stops the run (raise) or is "

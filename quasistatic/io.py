@@ -375,7 +375,7 @@ RUN_FORMAT = "quasistatic.sever"
 RESUME_KEYS = ("W", "z0", "gamma", "kappa", "mu", "c", "alpha0", "seed", "ftol", "method",
                "preconditioner", "record_every", "record_dz", "checkpoint_every",
                "snapshot_every", "z_convention", "mode", "local_first", "event_ftol",
-               "threads")
+               "threads", "event_check")
 
 
 def _plain(v):
@@ -453,6 +453,7 @@ class RunFile:
         stored.setdefault("local_first", 0)  # runs recorded before the option existed
         stored.setdefault("event_ftol", 0.0)
         stored.setdefault("threads", 1)  # runs recorded before two threads existed
+        stored.setdefault("event_check", 1)  # runs recorded before the option existed
         mine = self.params.to_dict()
         for k in RESUME_KEYS:
             if k not in stored:

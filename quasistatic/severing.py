@@ -92,7 +92,7 @@ ALPHA0_RANGE = (1e-100, 1e100)
 #: the largest event_ftol accepted [mu]
 EVENT_FTOL_MAX = 1e-2
 INT_FIELDS = ("W", "seed", "max_events", "record_every", "snapshot_every",
-              "checkpoint_every", "local_first", "threads")
+              "checkpoint_every", "local_first", "threads", "event_check")
 STR_FIELDS = ("method", "preconditioner", "on_fail")
 
 
@@ -131,6 +131,12 @@ class SeverParams:
     of the next draw come from that state -- and is not recorded (``relaxed = 0``); records
     are relaxed on to ``ftol``.  It needs a record schedule.  It is an approximation of the
     kinetics whose error is measured, not bounded: docs/performance.md, "Session 7".
+    ``event_check`` (1, the default, or 0; only with ``event_ftol > 0``): whether an event
+    between records ends, like a record, at a minimum certified by the inertia test.  With 0
+    it ends as soon as ``max |force| <= event_ftol``: a loose state may then lie part-way
+    along a soft mechanism (negative curvature at the test's resolution), which the next
+    relaxation continues; records are always tested.  A further approximation of the
+    kinetics, measured: docs/performance.md, "Session 18".
     Solver: ``ftol`` (max |force|), ``method``, ``preconditioner``; ``on_fail`` is
     ``"raise"`` (stop with an error) or ``"flag"`` (record ``converged = 0`` and go on);
     ``local_first`` (integer R >= 1, Newton only; 0 = off, the default) relaxes the nodes
@@ -170,6 +176,7 @@ class SeverParams:
     local_first: int = 0
     event_ftol: float = 0.0
     threads: int = 1
+    event_check: int = 1
 
     def validate(self) -> "SeverParams":
         """Check every field (TypeError for a wrong type, ValueError for a value out of
@@ -223,6 +230,9 @@ class SeverParams:
                              f"got preconditioner={self.preconditioner!r}")
         self.local_first = _integer("local_first", self.local_first, 0)
         self.threads = _integer("threads", self.threads, 1, 2)
+        if isinstance(self.event_check, (bool, np.bool_)):
+            self.event_check = int(self.event_check)
+        self.event_check = _integer("event_check", self.event_check, 0, 1)
         if self.local_first and self.method != "newton":
             raise ValueError(f"local_first (R >= 1) needs method='newton', got "
                              f"method={self.method!r}; local_first=0 turns it off")
@@ -233,6 +243,10 @@ class SeverParams:
         if self.event_ftol and not (self.record_every or self.record_dz):
             raise ValueError(f"event_ftol={self.event_ftol:g} relaxes only the records to "
                              f"ftol: give record_every >= 1 or record_dz > 0 (or event_ftol=0)")
+        if not self.event_check and not self.event_ftol:
+            raise ValueError("event_check=0 applies to the events between records that "
+                             "event_ftol relaxes loosely: give event_ftol in "
+                             f"[ftol={self.ftol:g}, {EVENT_FTOL_MAX:g}] (or event_check=1)")
         if self.on_fail not in ("raise", "flag"):
             raise ValueError(f"on_fail must be 'raise' or 'flag', got {self.on_fail!r}")
         return self
@@ -354,6 +368,8 @@ class _Runner:
         t0 = time.perf_counter()
         opts = dict(kappa_continuation=True) if (cold and p.method == "newton"
                                                   and p.kappa > 0) else {}
+        # event_check=0: a loose event needs small forces for its rates, not a certificate
+        check = not (loose and not p.event_check)
 
         seeds = np.concatenate(self.seeds) if (self.seeds and not cold) else None
         self.seeds = []
@@ -367,16 +383,17 @@ class _Runner:
                                                relax=self._relax, ftol=ftol,
                                                method=p.method,
                                                preconditioner=p.preconditioner,
-                                               state=self.solver_state)
+                                               state=self.solver_state, check_minimum=check)
                 seeds = None  # only the first call of a relaxation (uniaxial: the outer loop)
             else:
                 res = self._relax(m, x0, ftol=ftol, method=p.method,
                                   preconditioner=p.preconditioner, state=self.solver_state,
-                                  **opts)
+                                  check_minimum=check, **opts)
             if not res.success and not opts and p.method == "newton" and p.kappa > 0:
                 # a hard rearrangement: retry once from the same start by kappa continuation
                 res2 = self._relax(m, x0, ftol=ftol, method=p.method,
-                                   preconditioner=p.preconditioner, kappa_continuation=True)
+                                   preconditioner=p.preconditioner, kappa_continuation=True,
+                                   check_minimum=check)
                 if res2.success or res2.fmax < res.fmax:
                     res2.method_used = f"{res2.method_used}+retry"
                     res = res2
@@ -481,6 +498,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     stored.setdefault("local_first", 0)  # runs recorded before the option existed
     stored.setdefault("event_ftol", 0.0)
     stored.setdefault("threads", 1)  # runs recorded before two threads existed
+    stored.setdefault("event_check", 1)  # runs recorded before the option existed
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")

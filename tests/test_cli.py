@@ -62,6 +62,7 @@ def test_shear_cli(tmp_path):
     (["sever", "--alpha0", "0"], "alpha0 must"), (["sever", "--z-min", "3.7"], "z_min must"),
     (["relax", "--ftol", "-1"], "ftol"),
     (["sever", "--c", "-50", "--event-ftol", "0.5"], "event_ftol must"),
+    (["sever", "--c", "-50", "--no-event-check"], "event_check=0 applies"),
 ])
 def test_bad_input_names_the_parameter(args, name):
     r = cli(*args)

@@ -168,6 +168,41 @@ def test_event_ftol_relaxes_between_records_only_to_it():
     assert np.array_equal(a["sigma_xy"], b["sigma_xy"], equal_nan=True)
 
 
+def test_event_check_0_leaves_only_the_loose_events_untested(monkeypatch, tmp_path):
+    """event_check=0: the events between records end without the minimum test, the records
+    keep it (every relax call's ftol and check_minimum seen); it needs event_ftol, is stored,
+    and a resume must keep it."""
+    import quasistatic.solvers as solvers
+
+    base = dict(SMALL, z_min=3.0, c=-50.0, kappa=1e-3, record_dz=0.05, event_ftol=1e-4)
+    with pytest.raises(ValueError, match=r"^event_check=0 applies to the events between"):
+        sever(**dict(base, event_ftol=0.0), event_check=0)
+    with pytest.raises(ValueError, match=r"event_check must be an integer \[0, 1\]"):
+        sever(**base, event_check=2)
+    calls = []
+    orig = solvers.relax
+
+    def seen(m, x0, **kw):
+        calls.append((kw["ftol"], kw.get("check_minimum", True)))
+        return orig(m, x0, **kw)
+
+    monkeypatch.setattr(solvers, "relax", seen)
+    res = sever(**base, event_check=False, out=tmp_path / "a.h5")
+    loose = [chk for f, chk in calls if f == 1e-4]
+    exact = [chk for f, chk in calls if f == 1e-10]
+    assert len(loose) >= 10 and not any(loose)
+    assert exact and all(exact) and len(loose) + len(exact) == len(calls)
+    ev = res.records
+    rec = ev["relaxed"] == 1
+    assert np.all(ev["converged"][rec] == 1) and np.all(ev["fmax"][rec] <= 1e-10)
+    assert read_run(tmp_path / "a.h5")["params"]["event_check"] == 0
+    calls.clear()
+    sever(**base)  # the default tests every relaxation
+    assert calls and all(chk for _, chk in calls)
+    with pytest.raises(ValueError, match="event_check differs"):
+        sever(out=tmp_path / "a.h5", resume=True, event_check=1, max_events=5)
+
+
 def test_gamma0_needs_no_solve():
     res = sever(**dict(SMALL, gamma=0.0, z_min=3.5), c=-50.0)
     ev = res.records

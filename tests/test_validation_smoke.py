@@ -106,14 +106,17 @@ def test_bench_severing_per_event_sums_the_calls_of_one_event():
     assert [x["z"] for x in rows] == [3.5, 3.3, 3.2]
 
 
-def test_event_ftol_check_samples_the_rates_error(tmp_path):
+@pytest.mark.parametrize("event_check", ["1", "0"])
+def test_event_ftol_check_samples_the_rates_error(tmp_path, event_check):
     import event_ftol_check
 
     out = tmp_path / "err.csv"
     assert event_ftol_check.main(["--W", "16", "--c", "-50", "--sample-errors", "5",
-                                  "--max-events", "40", "--csv", str(out)]) == 0
+                                  "--max-events", "40", "--event-check", event_check,
+                                  "--csv", str(out)]) == 0
     rows = list(csv.DictReader(open(out)))
     assert rows and all(0 <= float(r["tv"]) <= 1 for r in rows)
+    assert all(r["event_check"] == event_check for r in rows)
     # the loose states were relaxed further, so the comparison measured something
     assert all(float(r["max_c_dtau"]) >= 0 for r in rows)
     assert any(int(r["nit_on"]) > 0 for r in rows)

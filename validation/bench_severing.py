@@ -146,12 +146,14 @@ def by_z_table(rows):
     return lines
 
 
-def scene(W, c, max_events=0, seed=1, local_first=0, event_ftol=0.0, threads=1):
+def scene(W, c, max_events=0, seed=1, local_first=0, event_ftol=0.0, threads=1, event_check=1):
     """The ``sever`` keyword arguments of the bench scene (module docstring); also used by
     ``step_budget.py``."""
     kw = dict(W=W, z0=3.6, gamma=0.2, kappa=1e-5, c=c, z_min=2.4, seed=seed, on_fail="flag",
               local_first=local_first, event_ftol=event_ftol if c != 0 else 0.0,
               threads=threads)
+    if kw["event_ftol"] > 0:
+        kw["event_check"] = event_check
     if c == 0 or kw["event_ftol"] > 0:
         kw["record_dz"] = (3.6 - 2.4) / 100
     if max_events:
@@ -159,9 +161,11 @@ def scene(W, c, max_events=0, seed=1, local_first=0, event_ftol=0.0, threads=1):
     return kw
 
 
-def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0, threads=1):
-    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{event_ftol:g}_th{threads}.h5")
-    kw = scene(W, c, max_events, seed, local_first, event_ftol, threads)
+def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0, threads=1,
+             event_check=1):
+    out = os.path.join(tmp, f"bench_W{W}_c{c:g}_R{local_first}_rt{event_ftol:g}_th{threads}"
+                            f"_ec{event_check}.h5")
+    kw = scene(W, c, max_events, seed, local_first, event_ftol, threads, event_check)
     with _Recorder() as rec:
         t0, c0 = time.perf_counter(), time.process_time()
         res = qs.sever(**kw, out=out, progress=False)
@@ -181,6 +185,7 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0, threa
     top = s[: max(1, len(s) // 10)].sum() / s.sum() if len(s) else np.nan
     unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
     return dict(W=W, c=c, local_first=local_first, event_ftol=kw["event_ftol"], threads=threads,
+                event_check=kw.get("event_check", 1),
                 events=len(ev) - 1, relaxations=len(t), wall_s=wall, cpu_s=cpu,
                 cold_s=cold,
                 relax_s=float(t.sum()), relax_cpu_s=float(tcpu.sum()),
@@ -223,17 +228,24 @@ def main(argv=None):
                     help="SeverParams.threads values (1: the default; 2: the factorisations "
                          "and solves on two threads, for an otherwise idle machine: the wall "
                          "time is the measure then, not the CPU time)")
+    ap.add_argument("--event-check", type=int, nargs="+", default=[1], choices=[1, 0],
+                    help="SeverParams.event_check values with event_ftol > 0 (1: the default, "
+                         "loose events end at a certified minimum; 0: at max |force| <= "
+                         "event_ftol, untested)")
     a = ap.parse_args(argv)
-    variants = [(R, rt, th) for R in a.local_first for rt in a.event_ftol for th in a.threads]
+    variants = [(R, rt, th, ec) for R in a.local_first for rt in a.event_ftol
+                for th in a.threads for ec in a.event_check]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for W in a.W:
             for c in a.c:
-                for R, rt, th in variants:
-                    if c == 0 and rt != a.event_ftol[0]:
-                        continue  # event_ftol does nothing at c = 0
+                for R, rt, th, ec in variants:
+                    if (c == 0 or not rt) and (rt, ec) != (a.event_ftol[0], a.event_check[0]):
+                        continue  # event_ftol (and event_check) do nothing at c = 0
+                    if not rt and ec != 1:
+                        continue  # event_check applies to loose events only
                     r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R,
-                                 event_ftol=rt, threads=th)
+                                 event_ftol=rt, threads=th, event_check=ec)
                     ev_rows = per_event_rows(r)
                     del r["_records"], r["_warm"], r["_events"]
                     rows.append(r)
@@ -247,7 +259,8 @@ def main(argv=None):
                             w.writerows(ev_rows)
                     if a.by_z:
                         print("\n".join(by_z_table(ev_rows)), flush=True)
-                    print(f"W={W} c={c:g} local_first={R} event_ftol={rt:g} threads={th}: "
+                    print(f"W={W} c={c:g} local_first={R} event_ftol={rt:g} threads={th} "
+                          f"event_check={r['event_check']}: "
                           f"{r['events']} events, "
                           f"{r['relaxations']} relaxations, {r['wall_s']:.1f} s end to end, "
                           f"{r['cpu_s']:.1f} s CPU, of which warm relaxations "
@@ -272,19 +285,20 @@ def main(argv=None):
               f"{r['fact_max']:.0f} | {100 * r['top10_share']:.0f} %"
               + ("" if r["finished"] else f"  (cut short: {r['stop']})"))
     if len(variants) > 1:
-        R0, rt0, th0 = variants[0]
+        R0, rt0, th0, ec0 = variants[0]
         print(f"\nvariants (ratios against local_first={R0}, event_ftol={rt0:g}, threads={th0}, "
-              f"same run; with two threads the wall time is the measure):")
-        print(f"{'W':>4} {'c':>5} {'R':>3} {'event_ftol':>8} {'th':>2} | CPU s, ratio | wall s, "
+              f"event_check={ec0}, same run; with two threads the wall time is the measure):")
+        print(f"{'W':>4} {'c':>5} {'R':>3} {'event_ftol':>8} {'th':>2} {'ec':>2} | CPU s, ratio | wall s, "
               f"ratio | wall per step ms | CPU per relaxation med/p90/max/mean | global steps "
               f"sum, fact. sum | local steps, fact., wall s | z* crossover")
         for r in rows:
             b = next(x for x in rows if x["W"] == r["W"] and x["c"] == r["c"]
                      and x["local_first"] == R0 and x["event_ftol"] == (rt0 if r["c"] else 0)
-                     and x["threads"] == th0)
+                     and x["threads"] == th0
+                     and x["event_check"] == (ec0 if r["c"] and rt0 else 1))
             steps = r["steps_mean"] * r["relaxations"]
             print(f"{r['W']:>4} {r['c']:>5.0f} {r['local_first']:>3} {r['event_ftol']:>8g} "
-                  f"{r['threads']:>2} | {r['cpu_s']:7.1f} {r['cpu_s'] / b['cpu_s']:5.2f} | "
+                  f"{r['threads']:>2} {r['event_check']:>2} | {r['cpu_s']:7.1f} {r['cpu_s'] / b['cpu_s']:5.2f} | "
                   f"{r['wall_s']:7.1f} {r['wall_s'] / b['wall_s']:5.2f} | "
                   f"{1e3 * r['relax_s'] / max(steps, 1):6.2f} | "
                   f"{r['cpu_median']:.3f}/{r['cpu_p90']:.3f}/"
@@ -295,8 +309,9 @@ def main(argv=None):
                   f" (diff {r['z_star'] - b['z_star']:+.4f})")
     by = {}
     for r in rows:
-        if (r["local_first"], r["event_ftol"], r["threads"]) != (
-                variants[0][0], variants[0][1] if r["c"] else 0, variants[0][2]):
+        if (r["local_first"], r["event_ftol"], r["threads"], r["event_check"]) != (
+                variants[0][0], variants[0][1] if r["c"] else 0, variants[0][2],
+                variants[0][3] if r["c"] and variants[0][1] else 1):
             continue
         by.setdefault(r["c"], []).append(r)
     for c, rs in by.items():

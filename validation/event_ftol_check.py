@@ -43,12 +43,12 @@ def zstar(ev) -> tuple[float, float]:
             stress_drop(r["z"], r["sigma_xy"]))
 
 
-def one(W, gamma, kappa, c, seed, event_ftol, record_dz=0.01):
+def one(W, gamma, kappa, c, seed, event_ftol, record_dz=0.01, event_check=1):
     z0, z_min, sigma_min = WINDOW[gamma]
     t0 = time.process_time()
     res = qs.sever(W=W, z0=z0, z_min=z_min, sigma_min=sigma_min, gamma=gamma, kappa=kappa,
                    c=c, seed=seed, on_fail="flag", record_dz=record_dz, event_ftol=event_ftol,
-                   progress=False)
+                   event_check=event_check if event_ftol else 1, progress=False)
     return res.records, time.process_time() - t0
 
 
@@ -77,7 +77,8 @@ def sample_errors(a):
             m, x = self.model, self.net.x.ravel().copy()
             full = relax(m, x, ftol=self.p.ftol)
             t0, t1 = m.tensions(x), m.tensions(full.x)
-            rows.append(dict(W=a.W, c=c, event_ftol=f_ev, event=self.event, z=self.net.z,
+            rows.append(dict(W=a.W, c=c, event_ftol=f_ev, event_check=a.event_check,
+                             event=self.event, z=self.net.z,
                              max_c_dtau=abs(c) * float(np.abs(t1 - t0).max()),
                              tv=_tv(t0, t1, c), max_dx=float(np.abs(full.x - x).max()),
                              nit_loose=int(obs["nit"]), nit_on=int(full.nit)))
@@ -91,7 +92,7 @@ def sample_errors(a):
     try:
         qs.sever(W=a.W, z0=3.6, z_min=2.4, gamma=0.2, kappa=a.kappa, c=c, seed=1,
                  on_fail="flag", record_dz=0.012, event_ftol=f_ev, max_events=a.max_events,
-                 progress=False)
+                 event_check=a.event_check, progress=False)
     finally:
         sv._Runner.relax = orig
     if not rows:
@@ -99,7 +100,8 @@ def sample_errors(a):
         return 1
     e = np.array([r["max_c_dtau"] for r in rows])
     tv = np.array([r["tv"] for r in rows])
-    print(f"\nW={a.W} c={c:g} event_ftol={f_ev:g}: {len(rows)} states; max |c dtau|: median "
+    print(f"\nW={a.W} c={c:g} event_ftol={f_ev:g} event_check={a.event_check}: "
+          f"{len(rows)} states; max |c dtau|: median "
           f"{np.median(e):.2e}, max {e.max():.2e} (|c| event_ftol = {abs(c) * f_ev:.2e}); "
           f"TV: median {np.median(tv):.2e}, max {tv.max():.2e}, sum {tv.sum():.2e} "
           f"(over the sampled states; x{K} for all events)")
@@ -122,6 +124,9 @@ def main(argv=None):
                          "first --event-ftol and the first --c; every K-th loose state compared "
                          "with its relaxation to ftol")
     ap.add_argument("--max-events", type=int, default=300, help="with --sample-errors")
+    ap.add_argument("--event-check", type=int, default=1, choices=[1, 0],
+                    help="SeverParams.event_check of the loose runs (1: the default, loose "
+                         "events end at a certified minimum; 0: untested)")
     a = ap.parse_args(argv)
     if a.sample_errors:
         return sample_errors(a)
@@ -137,7 +142,7 @@ def main(argv=None):
             seed = 1000 + s
             ex, t_ex = one(a.W, a.gamma, a.kappa, c, seed, 0.0)
             for rt in a.event_ftol:
-                ev, t = one(a.W, a.gamma, a.kappa, c, seed, rt)
+                ev, t = one(a.W, a.gamma, a.kappa, c, seed, rt, event_check=a.event_check)
                 # the exact run reduced on the records of the event-ftolerant one
                 n = min(len(ex), len(ev))
                 diff = np.flatnonzero(ex["severed"][:n] != ev["severed"][:n])
@@ -147,7 +152,8 @@ def main(argv=None):
                 zc_all, _ = zstar(ex)  # on all of the exact run's rows, for reference
                 zc_r, zd_r = zstar(ev)
                 rows.append(dict(W=a.W, gamma=a.gamma, kappa=a.kappa, c=c, seed=seed,
-                                 event_ftol=rt, events_exact=len(ex) - 1, events=len(ev) - 1,
+                                 event_ftol=rt, event_check=a.event_check,
+                                 events_exact=len(ex) - 1, events=len(ev) - 1,
                                  first_different_event=first,
                                  crossover_exact=zc_e, crossover=zc_r,
                                  crossover_exact_all_rows=zc_all,
