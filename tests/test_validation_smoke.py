@@ -106,6 +106,21 @@ def test_bench_severing_per_event_sums_the_calls_of_one_event():
     assert [x["z"] for x in rows] == [3.5, 3.3, 3.2]
 
 
+def test_bench_severing_runs_each_distinct_variant_once():
+    import bench_severing
+
+    def ran(c, ftols, checks):
+        return [(f, e) for f in ftols for e in checks
+                if bench_severing.runs_variant(c, f, e, ftols[0], checks[0])]
+
+    # the exact run (event_ftol 0) once, whichever event_check and wherever 0 is listed
+    assert ran(-50.0, [0.0, 2e-5], [1, 0]) == [(0.0, 1), (2e-5, 1), (2e-5, 0)]
+    assert ran(-50.0, [2e-5, 0.0], [0, 1]) == [(2e-5, 0), (2e-5, 1), (0.0, 0)]
+    assert ran(50.0, [2e-5], [1, 0]) == [(2e-5, 1), (2e-5, 0)]
+    # c = 0: one run only
+    assert ran(0.0, [2e-5, 0.0], [1, 0]) == [(2e-5, 1)]
+
+
 @pytest.mark.parametrize("event_check", ["1", "0"])
 def test_event_ftol_check_samples_the_rates_error(tmp_path, event_check):
     import event_ftol_check

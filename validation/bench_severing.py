@@ -202,6 +202,15 @@ def run_case(W, c, max_events, tmp, seed=1, local_first=0, event_ftol=0.0, threa
                 n_nodes=int(res.network.lattice.n_nodes), _records=ev, _warm=warm, _events=tags)
 
 
+def runs_variant(c, event_ftol, event_check, first_ftol, first_check) -> bool:
+    """Whether a (c, event_ftol, event_check) variant is run: event_ftol and event_check do
+    nothing at c = 0 (only the first variant runs there), and event_check applies to loose
+    events only (one exact run, with the first event_check listed)."""
+    if c == 0:
+        return (event_ftol, event_check) == (first_ftol, first_check)
+    return bool(event_ftol) or event_check == first_check
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
@@ -240,10 +249,8 @@ def main(argv=None):
         for W in a.W:
             for c in a.c:
                 for R, rt, th, ec in variants:
-                    if (c == 0 or not rt) and (rt, ec) != (a.event_ftol[0], a.event_check[0]):
-                        continue  # event_ftol (and event_check) do nothing at c = 0
-                    if not rt and ec != 1:
-                        continue  # event_check applies to loose events only
+                    if not runs_variant(c, rt, ec, a.event_ftol[0], a.event_check[0]):
+                        continue
                     r = run_case(W, c, a.max_events, tmp, seed=a.seed, local_first=R,
                                  event_ftol=rt, threads=th, event_check=ec)
                     ev_rows = per_event_rows(r)
