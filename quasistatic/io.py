@@ -387,15 +387,22 @@ def _plain(v):
     return v.item() if hasattr(v, "item") else v
 
 
-def read_run_params(path, what: str = "resume") -> dict:
+#: the value of each run parameter added after files were first written: what a file
+#: without it ran with (z_convention: the "pruned" count; mode: shear; the options: off)
+LEGACY_PARAMS = dict(z_convention="pruned", mode="shear", local_first=0, event_ftol=0.0,
+                     threads=1, event_check=1)
+
+
+def read_run_params(path, what: str = "resume", legacy: bool = False) -> dict:
     """The parameters stored in a severing run file (root attributes, plain values).
 
     Raises ValueError (naming ``what``) when the file is missing, not HDF5, corrupt or not
-    a severing run."""
+    a severing run.  ``legacy``: parameters the file predates get :data:`LEGACY_PARAMS`."""
     with open_h5(path, what) as f:
         if _plain(f.attrs.get("format")) != RUN_FORMAT:
             raise ValueError(f"{what}: {os.fspath(path)!r} is not a quasistatic severing run")
-        return {k: _plain(v) for k, v in f.attrs.items()}
+        stored = {k: _plain(v) for k, v in f.attrs.items()}
+    return {**LEGACY_PARAMS, **stored} if legacy else stored
 
 
 class RunFile:
@@ -446,14 +453,7 @@ class RunFile:
     def _load_for_resume(self):
         import json
 
-        stored = read_run_params(self.path, "resume")
-        # runs recorded before z_convention existed used the "pruned" count
-        stored.setdefault("z_convention", "pruned")
-        stored.setdefault("mode", "shear")  # runs recorded before the modes existed
-        stored.setdefault("local_first", 0)  # runs recorded before the option existed
-        stored.setdefault("event_ftol", 0.0)
-        stored.setdefault("threads", 1)  # runs recorded before two threads existed
-        stored.setdefault("event_check", 1)  # runs recorded before the option existed
+        stored = read_run_params(self.path, "resume", legacy=True)
         mine = self.params.to_dict()
         for k in RESUME_KEYS:
             if k not in stored:

@@ -493,12 +493,7 @@ def resume_params(out, given: dict | None = None) -> SeverParams:
     unknown = sorted(set(given) - names)
     if unknown:
         raise TypeError(f"sever: unknown parameter(s) {', '.join(unknown)}")
-    stored = read_run_params(out, "resume")
-    stored.setdefault("mode", "shear")  # runs recorded before the modes existed
-    stored.setdefault("local_first", 0)  # runs recorded before the option existed
-    stored.setdefault("event_ftol", 0.0)
-    stored.setdefault("threads", 1)  # runs recorded before two threads existed
-    stored.setdefault("event_check", 1)  # runs recorded before the option existed
+    stored = read_run_params(out, "resume", legacy=True)
     missing = [k for k in names if k not in stored]
     if missing:
         raise ValueError(f"resume: {os.fspath(out)!r} does not store {', '.join(missing)}")
