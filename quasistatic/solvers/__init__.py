@@ -8,8 +8,10 @@ Public API::
 ``res`` is a :class:`RelaxResult`; pass ``res.state`` (a :class:`SolverState`) to the next
 call to reuse the preconditioner across severing events.  Modules: :mod:`.newton`
 (trust-region Newton, Steihaug-Toint PCG), :mod:`.fire` (FIRE / FIRE 2.0),
-:mod:`.precond` (SuperLU factor, pyamg, Jacobi), :mod:`.assembly` (cached reduced Hessian
-assembly), :mod:`.minimum` (translation pinning, inertia test), :mod:`.result`.
+:mod:`.precond` (sparse factors, pyamg, Jacobi), :mod:`.ldl` (the compiled LDL^T),
+:mod:`.ordering` (fill-reducing orderings, METIS kept off SIGTERM's path),
+:mod:`.assembly` (cached reduced Hessian assembly), :mod:`.minimum` (translation pinning,
+inertia test), :mod:`.result`.
 """
 from .fire import fire
 from .ldl import get_threads, set_threads, using_threads

@@ -6,8 +6,6 @@ how the solvers test for a minimum and find directions of negative curvature.
 """
 from __future__ import annotations
 
-import os
-import signal
 import time
 import warnings
 import weakref
@@ -24,11 +22,7 @@ except ImportError:  # pragma: no cover - qdldl is a dependency; SuperLU stays t
     _qdldl = None
 
 from . import ldl as _ldl
-
-try:  # nested-dissection orderings (METIS) for the compiled LDL^T
-    import pymetis as _pymetis
-except ImportError:  # pragma: no cover - pymetis is a dependency; AMD stays the fallback
-    _pymetis = None
+from .ordering import _pymetis, fill_ordering  # noqa: F401 - fill_ordering is public here
 
 BACKENDS = ("ldl", "qdldl", "superlu")
 SPLIT_UFACTOR = 100  # METIS imbalance (1/1000) of the second ordering tried for two threads
@@ -51,56 +45,6 @@ def default_backend() -> str:
     if _ldl.AVAILABLE:
         return "ldl"
     return "qdldl" if _qdldl is not None else "superlu"
-
-
-def fill_ordering(A, ufactor=None) -> tuple[np.ndarray, str]:
-    """A fill-reducing ordering of the symmetric CSR ``A``: ``(perm, name)``.
-
-    Nested dissection (METIS through pymetis) when installed, else qdldl's AMD, else
-    SuperLU's minimum degree on ``A^T + A``.  Measured on the W = 128 severing Hessian
-    (n = 31k): nested dissection leaves 15 % less fill than AMD and makes the compiled
-    factorisation 2.2x faster than with AMD (docs/performance.md).  Computed once per
-    sparsity pattern (about 0.1 s at W = 64).  ``ufactor``: METIS's allowed imbalance of
-    each bisection, in 1/1000 (None: METIS's default, 200 for nested dissection); a
-    smaller one balances the two subtrees that two threads factorise (:mod:`.ldl`).
-    """
-    n = A.shape[0]
-    if _pymetis is not None and n > 2:
-        G = sp.csr_matrix((np.ones(A.nnz), A.indices.copy(), A.indptr.copy()), shape=A.shape)
-        G.setdiag(0)
-        G.eliminate_zeros()
-        G.sort_indices()
-        try:
-            perm = _metis_nd(G, ufactor)
-        except RuntimeError:
-            # METIS (its GKlib) traps SIGTERM while it runs and returns an error instead:
-            # a SIGTERM meant for a run's graceful stop (seen in the test suite).  Its
-            # longjmp out of the handler leaves SIGTERM blocked in this thread (and in every
-            # process started from it), so unblock it; a METIS error of its own repeats, so
-            # order again; then send the signal again, to Python's handler, back in place
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
-            perm = _metis_nd(G, ufactor)
-            os.kill(os.getpid(), signal.SIGTERM)
-        return np.asarray(perm, dtype=np.int64), "metis-nd"
-    if _qdldl is not None:
-        _, _, p = _qdldl.Solver(sp.triu(A, format="csc"), upper=True).factors()
-        return np.asarray(p, dtype=np.int64), "amd"
-    lu = sla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                  options=_SLU_OPTS)
-    return np.argsort(lu.perm_c).astype(np.int64), "mmd"
-
-
-def _metis_nd(G, ufactor):
-    try:
-        adj = _pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
-        opts = None
-        if ufactor is not None:
-            opts = _pymetis.Options()
-            opts.ufactor = int(ufactor)
-        perm, _ = _pymetis.nested_dissection(adjacency=adj, options=opts)
-    except (AttributeError, TypeError):  # older pymetis: the C-like arguments
-        perm, _ = _pymetis.nested_dissection(xadj=G.indptr, adjncy=G.indices)
-    return perm
 
 
 class _QdldlPool:
