@@ -459,6 +459,21 @@ def test_bench_alpha_reaches_the_solver_and_keeps_the_default_path():
     assert tight["steps"] > default["steps"]
 
 
+def test_bench_alpha_varies_the_pcg_cap(capsys):
+    import bench_alpha as ba
+    untouched = ba.run(8, -50, 30, None)
+    default = ba.run(8, -50, 30, ba.OPTIONS["cg_refactor"], option="cg_refactor")
+    never = ba.run(8, -50, 30, 0, option="cg_refactor")
+    # the explicit default cap is the solver's own path; cap 0 refactorises every step
+    assert (default["steps"], default["setups"]) == (untouched["steps"], untouched["setups"])
+    assert never["setups"] > default["setups"]
+    ba.main(["--W", "8", "--max-events", "5", "--cg-refactor", "0"])
+    assert "ratios against cg_refactor = 8" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        ba.main(["--cg-refactor", "-1"])
+    assert "--cg-refactor must be in [0, 1000]" in capsys.readouterr().err
+
+
 def test_bench_alpha_smoke_and_bad_input(capsys):
     import bench_alpha as ba
     ba.main(["--W", "8", "--max-events", "10", "--alpha", "1.0"])

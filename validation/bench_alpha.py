@@ -1,8 +1,9 @@
-"""The geodesic step's acceptance threshold against the step count of severing runs
-(issue 10, docs/performance.md "Session 11").
+"""The geodesic step's acceptance threshold (or another constant of the LM phase) against the
+step count of severing runs (issue 10, docs/performance.md "Session 11", "Session 19").
 
     python validation/bench_alpha.py --W 32 --c -50 --max-events 200
     python validation/bench_alpha.py --W 64 --c -50 --max-events 150 --alpha 0.5 0.6 0.75 1.0
+    python validation/bench_alpha.py --W 64 --c 0 --max-events 100000 --cg-refactor 8 0
 
 The LM phase accepts a step ``p + a/2`` when ``2 |a| / |p| <= alpha`` (0.75 by default,
 :func:`quasistatic.solvers.geodesic.lm_geodesic`).  Each ``--alpha`` runs the bench scene of
@@ -11,6 +12,9 @@ every warm relaxation (the cold start, by kappa continuation, is left as it is) 
 LM steps, factorisations, unconverged relaxations and CPU seconds in the relaxations, with the
 ratios to the default's run of the same invocation.  The steps do not depend on the machine's
 load; the CPU does.  Cost: one bench run per value (W = 32, 200 events: ~25 s each here).
+``--cg-refactor N ...`` varies instead the PCG cap of the LM phase (``cg_refactor``: the
+iterations a solve with a stale factor may take before the step refactorises; 0 refactorises
+every step, 8 is the default, :data:`quasistatic.solvers.geodesic.DEFAULT`).
 """
 from __future__ import annotations
 
@@ -26,20 +30,25 @@ import quasistatic as qs  # noqa: E402
 import quasistatic.solvers as solvers  # noqa: E402
 from bench_severing import scene  # noqa: E402
 
+from quasistatic.solvers.geodesic import DEFAULT as GEO_DEFAULT  # noqa: E402
+
 DEFAULT_ALPHA = 0.75
+OPTIONS = {"alpha": DEFAULT_ALPHA, "cg_refactor": GEO_DEFAULT["cg_refactor"]}
 
 
-def run(W, c, max_events, alpha, seed=1):
-    """One bench run with ``alpha`` on its warm relaxations (``None``: the solver untouched).
+def run(W, c, max_events, alpha, seed=1, option="alpha"):
+    """One bench run with the LM option ``option`` (a key of :data:`OPTIONS`) set to
+    ``alpha`` on its warm relaxations (``None``: the solver untouched).
 
-    Returns dict(alpha, events, relaxations, steps, setups, unconverged, relax_cpu_s, cpu_s).
+    Returns dict(alpha, events, relaxations, steps, setups, unconverged, relax_cpu_s, cpu_s)
+    (``alpha`` holds the option's value whichever option it is).
     """
     orig = solvers.relax
     tot = dict(relaxations=0, steps=0, setups=0, unconverged=0, relax_cpu_s=0.0)
 
     def counted(m, x0, **kw):
         if alpha is not None and not kw.get("kappa_continuation"):
-            kw["geo_options"] = {**(kw.get("geo_options") or {}), "alpha": alpha}
+            kw["geo_options"] = {**(kw.get("geo_options") or {}), option: alpha}
         c0 = time.process_time()
         r = orig(m, x0, **kw)
         tot["relax_cpu_s"] += time.process_time() - c0
@@ -66,7 +75,10 @@ def main(argv=None):
     ap.add_argument("--W", type=int, default=32)
     ap.add_argument("--c", type=float, default=-50.0)
     ap.add_argument("--max-events", type=int, default=200)
-    ap.add_argument("--alpha", type=float, nargs="+", default=[0.5, 0.6, 0.75, 1.0, 1.5])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--alpha", type=float, nargs="+", default=[0.5, 0.6, 0.75, 1.0, 1.5])
+    g.add_argument("--cg-refactor", type=int, nargs="+", metavar="N",
+                   help="vary the LM phase's PCG cap instead (0 = refactorise every step)")
     a = ap.parse_args(argv)
     if a.W < 4:
         ap.error(f"--W must be >= 4, got {a.W}")
@@ -75,12 +87,18 @@ def main(argv=None):
     bad = [x for x in a.alpha if not 0.0 < x <= 10.0]
     if bad:
         ap.error(f"--alpha must be in (0, 10], got {bad}")
-    values = list(dict.fromkeys([DEFAULT_ALPHA] + list(a.alpha)))  # the reference first
-    rows = [run(a.W, a.c, a.max_events, x) for x in values]
+    option, given = "alpha", a.alpha
+    if a.cg_refactor is not None:
+        option, given = "cg_refactor", a.cg_refactor
+        bad = [x for x in given if not 0 <= x <= 1000]
+        if bad:
+            ap.error(f"--cg-refactor must be in [0, 1000], got {bad}")
+    values = list(dict.fromkeys([OPTIONS[option]] + list(given)))  # the reference first
+    rows = [run(a.W, a.c, a.max_events, x, option=option) for x in values]
     ref = rows[0]
     print(f"W = {a.W}, c = {a.c:g}, first {a.max_events} events of the bench scene; "
-          f"ratios against alpha = {DEFAULT_ALPHA} (the default) in this invocation")
-    print(f"{'alpha':>6} {'events':>6} {'steps':>7} {'setups':>7} {'unconv':>6} "
+          f"ratios against {option} = {OPTIONS[option]} (the default) in this invocation")
+    print(f"{option:>6} {'events':>6} {'steps':>7} {'setups':>7} {'unconv':>6} "
           f"{'relax CPU s':>11} {'steps/ref':>9} {'CPU/ref':>8}")
     for r in sorted(rows, key=lambda r: r["alpha"]):
         print(f"{r['alpha']:>6g} {r['events']:>6d} {r['steps']:>7d} {r['setups']:>7d} "
