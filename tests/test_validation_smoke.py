@@ -466,6 +466,8 @@ def test_bench_alpha_varies_the_pcg_cap(capsys):
     never = ba.run(8, -50, 30, 0, option="cg_refactor")
     # the explicit default cap is the solver's own path; cap 0 refactorises every step
     assert (default["steps"], default["setups"]) == (untouched["steps"], untouched["setups"])
+    assert np.array_equal([default["crossover"], default["drop"]],
+                          [untouched["crossover"], untouched["drop"]], equal_nan=True)
     assert never["setups"] > default["setups"]
     ba.main(["--W", "8", "--max-events", "5", "--cg-refactor", "0"])
     assert "ratios against cg_refactor = 8" in capsys.readouterr().out
@@ -480,7 +482,9 @@ def test_bench_alpha_smoke_and_bad_input(capsys):
     out = capsys.readouterr().out
     assert "ratios against alpha = 0.75" in out
     lines = [ln.split() for ln in out.splitlines() if ln.strip().startswith(("0.75", "1 "))]
-    assert [ln[0] for ln in lines] == ["0.75", "1"] and lines[0][-2:] == ["1.000", "1.000"]
+    assert [ln[0] for ln in lines] == ["0.75", "1"] and lines[0][-4:-2] == ["1.000", "1.000"]
+    # the last two columns are the z* estimates (nan where a 10-event run reached none)
+    assert all(np.isnan(float(v)) or 2.0 < float(v) < 4.5 for ln in lines for v in ln[-2:])
     with pytest.raises(SystemExit):
         ba.main(["--alpha", "0"])
     assert "--alpha must be in (0, 10]" in capsys.readouterr().err

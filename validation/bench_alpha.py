@@ -30,6 +30,8 @@ import quasistatic as qs  # noqa: E402
 import quasistatic.solvers as solvers  # noqa: E402
 from bench_severing import scene  # noqa: E402
 
+from quasistatic.transition import first_crossing, stress_drop  # noqa: E402
+
 from quasistatic.solvers.geodesic import DEFAULT as GEO_DEFAULT  # noqa: E402
 
 DEFAULT_ALPHA = 0.75
@@ -40,8 +42,10 @@ def run(W, c, max_events, alpha, seed=1, option="alpha"):
     """One bench run with the LM option ``option`` (a key of :data:`OPTIONS`) set to
     ``alpha`` on its warm relaxations (``None``: the solver untouched).
 
-    Returns dict(alpha, events, relaxations, steps, setups, unconverged, relax_cpu_s, cpu_s)
-    (``alpha`` holds the option's value whichever option it is).
+    Returns dict(alpha, events, relaxations, steps, setups, unconverged, relax_cpu_s, cpu_s,
+    crossover, drop) (``alpha`` holds the option's value whichever option it is; crossover and
+    drop are the run's z* by the H_bend/H_total = 1/2 crossing and by the stress drop, NaN where
+    the run did not reach them: an option that changes the path may move them).
     """
     orig = solvers.relax
     tot = dict(relaxations=0, steps=0, setups=0, unconverged=0, relax_cpu_s=0.0)
@@ -67,7 +71,11 @@ def run(W, c, max_events, alpha, seed=1, option="alpha"):
             cpu = time.process_time() - c0
     finally:
         solvers.relax = orig
-    return dict(alpha=alpha, events=len(res.records) - 1, cpu_s=cpu, **tot)
+    ev = res.records
+    rel = ev[(ev["relaxed"] == 1) & (ev["n_bonds"] > 0)]
+    return dict(alpha=alpha, events=len(ev) - 1, cpu_s=cpu,
+                crossover=first_crossing(rel["z"], rel["bend_fraction"], 0.5, direction=-1),
+                drop=stress_drop(rel["z"], rel["sigma_xy"]), **tot)
 
 
 def main(argv=None):
@@ -99,12 +107,13 @@ def main(argv=None):
     print(f"W = {a.W}, c = {a.c:g}, first {a.max_events} events of the bench scene; "
           f"ratios against {option} = {OPTIONS[option]} (the default) in this invocation")
     print(f"{option:>6} {'events':>6} {'steps':>7} {'setups':>7} {'unconv':>6} "
-          f"{'relax CPU s':>11} {'steps/ref':>9} {'CPU/ref':>8}")
+          f"{'relax CPU s':>11} {'steps/ref':>9} {'CPU/ref':>8} {'z* cross':>8} {'z* drop':>8}")
     for r in sorted(rows, key=lambda r: r["alpha"]):
         print(f"{r['alpha']:>6g} {r['events']:>6d} {r['steps']:>7d} {r['setups']:>7d} "
               f"{r['unconverged']:>6d} {r['relax_cpu_s']:>11.1f} "
               f"{r['steps'] / max(ref['steps'], 1):>9.3f} "
-              f"{r['relax_cpu_s'] / max(ref['relax_cpu_s'], 1e-12):>8.3f}")
+              f"{r['relax_cpu_s'] / max(ref['relax_cpu_s'], 1e-12):>8.3f} "
+              f"{r['crossover']:>8.4f} {r['drop']:>8.4f}")
     return 0
 
 
