@@ -242,6 +242,10 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
             """(B + lam I)^-1 b: direct with a fresh factor, else PCG with the old one."""
             if fresh:
                 return F.solve(b), True
+            if cap <= 0:
+                # no stale-factor iterations allowed: PCG would fail after its first
+                # preconditioner application (a wasted triangular solve pair), same outcome
+                return np.zeros_like(b), False
             t0 = time.perf_counter()
             y, it, ok = _pcg(matvec, b, F.solve, tol, cap)
             timer.add("solve", t0)
