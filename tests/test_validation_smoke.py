@@ -481,6 +481,9 @@ def test_bench_alpha_smoke_and_bad_input(capsys):
     ba.main(["--W", "8", "--max-events", "10", "--alpha", "1.0"])
     out = capsys.readouterr().out
     assert "ratios against alpha = 0.75" in out
+    # each run is printed as it ends, the reference first
+    done = [ln.split(":")[1].strip() for ln in out.splitlines() if ln.startswith("done: ")]
+    assert done == ["alpha = 0.75", "alpha = 1"]
     lines = [ln.split() for ln in out.splitlines() if ln.strip().startswith(("0.75", "1 "))]
     assert [ln[0] for ln in lines] == ["0.75", "1"] and lines[0][-4:-2] == ["1.000", "1.000"]
     # the last two columns are the z* estimates (nan where a 10-event run reached none)

@@ -102,7 +102,14 @@ def main(argv=None):
         if bad:
             ap.error(f"--cg-refactor must be in [0, 1000], got {bad}")
     values = list(dict.fromkeys([OPTIONS[option]] + list(given)))  # the reference first
-    rows = [run(a.W, a.c, a.max_events, x, option=option) for x in values]
+    rows = []
+    for x in values:
+        rows.append(run(a.W, a.c, a.max_events, x, option=option))
+        r = rows[-1]
+        # each run as it ends (a long invocation that is cut short keeps what it measured)
+        print(f"done: {option} = {x:g}: {r['events']} events, {r['steps']} steps, "
+              f"{r['setups']} setups, {r['unconverged']} unconverged, relax CPU "
+              f"{r['relax_cpu_s']:.1f} s, z* {r['crossover']:.4f} / {r['drop']:.4f}", flush=True)
     ref = rows[0]
     print(f"W = {a.W}, c = {a.c:g}, first {a.max_events} events of the bench scene; "
           f"ratios against {option} = {OPTIONS[option]} (the default) in this invocation")
