@@ -462,15 +462,16 @@ def test_bench_alpha_reaches_the_solver_and_keeps_the_default_path():
 def test_bench_alpha_varies_the_pcg_cap(capsys):
     import bench_alpha as ba
     untouched = ba.run(8, -50, 30, None)
+    assert ba.OPTIONS["cg_refactor"] == 0  # the default: refactorise every LM step
     default = ba.run(8, -50, 30, ba.OPTIONS["cg_refactor"], option="cg_refactor")
-    never = ba.run(8, -50, 30, 0, option="cg_refactor")
-    # the explicit default cap is the solver's own path; cap 0 refactorises every step
+    stale = ba.run(8, -50, 30, 8, option="cg_refactor")
+    # the explicit default cap is the solver's own path; cap 8 reuses stale factors
     assert (default["steps"], default["setups"]) == (untouched["steps"], untouched["setups"])
     assert np.array_equal([default["crossover"], default["drop"]],
                           [untouched["crossover"], untouched["drop"]], equal_nan=True)
-    assert never["setups"] > default["setups"]
-    ba.main(["--W", "8", "--max-events", "5", "--cg-refactor", "0"])
-    assert "ratios against cg_refactor = 8" in capsys.readouterr().out
+    assert stale["setups"] < default["setups"]
+    ba.main(["--W", "8", "--max-events", "5", "--cg-refactor", "8"])
+    assert "ratios against cg_refactor = 0" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         ba.main(["--cg-refactor", "-1"])
     assert "--cg-refactor must be in [0, 1000]" in capsys.readouterr().err

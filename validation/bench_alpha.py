@@ -3,7 +3,7 @@ step count of severing runs (issue 10, docs/performance.md "Session 11", "Sessio
 
     python validation/bench_alpha.py --W 32 --c -50 --max-events 200
     python validation/bench_alpha.py --W 64 --c -50 --max-events 150 --alpha 0.5 0.6 0.75 1.0
-    python validation/bench_alpha.py --W 64 --c 0 --max-events 100000 --cg-refactor 8 0
+    python validation/bench_alpha.py --W 64 --c 0 --max-events 100000 --cg-refactor 0 8
 
 The LM phase accepts a step ``p + a/2`` when ``2 |a| / |p| <= alpha`` (0.75 by default,
 :func:`quasistatic.solvers.geodesic.lm_geodesic`).  Each ``--alpha`` runs the bench scene of
@@ -14,7 +14,8 @@ ratios to the default's run of the same invocation.  The steps do not depend on 
 load; the CPU does.  Cost: one bench run per value (W = 32, 200 events: ~25 s each here).
 ``--cg-refactor N ...`` varies instead the PCG cap of the LM phase (``cg_refactor``: the
 iterations a solve with a stale factor may take before the step refactorises; 0 refactorises
-every step, 8 is the default, :data:`quasistatic.solvers.geodesic.DEFAULT`).
+every step and is the default since session 22 (8 before),
+:data:`quasistatic.solvers.geodesic.DEFAULT`).
 """
 from __future__ import annotations
 

@@ -22,7 +22,8 @@ factor is positive definite, else its PSD part (compressed-bond geometric and
 second-order bending terms dropped, ~ J^T J + tension terms).  Linear solves are PCG with
 a SuperLU factor of ``B_f + lambda_f I`` from an earlier iteration (or event) as the
 preconditioner; the factor is renewed when PCG needs more than ``cg_refactor``
-iterations, and is used directly (no CG) when fresh.
+iterations, and is used directly (no CG) when fresh.  By default ``cg_refactor = 0``: every
+step refactorises (a direct solve with a fresh factor; measured cheaper, see ``DEFAULT``).
 
 This is a *phase*: it stops at ``max|f| < ftol`` (or when it stalls) and hands the point
 to the trust-region Newton loop, which certifies the minimum (inertia), follows negative
@@ -96,7 +97,14 @@ LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=
 # past the negative curvature before using the PSD part: fewer steps on single cuts, but
 # 1.6x the factorisations and 1.3x the CPU time of a full W = 32 severing run, and a c = 0
 # transition moved by up to 0.1 in z: docs/performance.md, session 3.)
-DEFAULT = dict(cg_refactor=8, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
+# ``cg_refactor = 0`` (session 22, was 8): every LM step solves with a fresh factor, as a
+# stale factor's PCG failed its cap on most steps of a severing run (a W = 64 c = 0 record:
+# 51 of 70 stale solves) and the iterations were thrown away; measured on whole bench runs
+# in one invocation each, relaxation CPU 0.87x (W = 64, c = -50), 0.83x (c = +50), 0.59x
+# (c = 0), 0.79-0.99x at W = 32, z* unchanged at W = 64 with feedback and within 0.005 at
+# W = 32 (docs/performance.md, "Session 19").  The stale-factor machinery (``cg_next``,
+# ``reuse_ratio``, the exact retry through PCG) stays for ``cg_refactor > 0``.
+DEFAULT = dict(cg_refactor=0, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
                lam_jump=1.0, sticky_psd=False, acc_counts=False, reuse_ratio=0.3,
                lam_floor_tau=0.5, exact_retry=True, shift_tries=0)
 
