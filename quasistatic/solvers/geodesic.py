@@ -100,9 +100,9 @@ LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=
 # ``cg_refactor = 0`` (session 22, was 8): every LM step solves with a fresh factor, as a
 # stale factor's PCG failed its cap on most steps of a severing run (a W = 64 c = 0 record:
 # 51 of 70 stale solves) and the iterations were thrown away; measured on whole bench runs
-# in one invocation each, relaxation CPU 0.87x (W = 64, c = -50), 0.83x (c = +50), 0.59x
-# (c = 0; 0.68x in a second invocation), 0.79-0.99x at W = 32, z* unchanged at W = 64 and within 0.005 at
-# W = 32 (docs/performance.md, "Session 19").  The stale-factor machinery (``cg_next``,
+# in one invocation each, relaxation CPU 0.87x (W = 64, c = -50), 0.83x (c = +50),
+# 0.59-0.68x (c = 0, two invocations), 0.79-0.99x at W = 32; z* unchanged at W = 64 and
+# within 0.005 at W = 32 (docs/performance.md, "Session 19").  The stale-factor machinery (``cg_next``,
 # ``reuse_ratio``, the exact retry through PCG) stays for ``cg_refactor > 0``.
 DEFAULT = dict(cg_refactor=0, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
                lam_jump=1.0, sticky_psd=False, acc_counts=False, reuse_ratio=0.3,
