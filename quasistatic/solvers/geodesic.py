@@ -20,7 +20,7 @@ norm of the geometric curvature) and the term-by-term energy change is negative.
 The damped operator is ``B + lambda I`` with ``B`` the exact reduced Hessian when its
 factor is positive definite, else its PSD part (compressed-bond geometric and
 second-order bending terms dropped, ~ J^T J + tension terms).  Linear solves are PCG with
-a SuperLU factor of ``B_f + lambda_f I`` from an earlier iteration (or event) as the
+a sparse factor (:mod:`.precond`) of ``B_f + lambda_f I`` from an earlier iteration (or event) as the
 preconditioner; the factor is renewed when PCG needs more than ``cg_refactor``
 iterations, and is used directly (no CG) when fresh.  By default ``cg_refactor = 0``: every
 step refactorises (a direct solve with a fresh factor; measured cheaper, see ``DEFAULT``).
@@ -102,8 +102,8 @@ LEGACY = dict(cg_refactor=12, cg_next=6, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=
 # 51 of 70 stale solves) and the iterations were thrown away; measured on whole bench runs
 # in one invocation each, relaxation CPU 0.87x (W = 64, c = -50), 0.83x (c = +50),
 # 0.59-0.68x (c = 0, two invocations), 0.79-0.99x at W = 32; z* unchanged at W = 64 and
-# within 0.005 at W = 32 (docs/performance.md, "Session 19").  The stale-factor machinery (``cg_next``,
-# ``reuse_ratio``, the exact retry through PCG) stays for ``cg_refactor > 0``.
+# within 0.005 at W = 32 (docs/performance.md, "Session 19").  The stale-factor machinery
+# (``cg_next``, ``reuse_ratio``, the exact retry through PCG) stays for ``cg_refactor > 0``.
 DEFAULT = dict(cg_refactor=0, cg_next=8, cg_tol=1e-3, cg_tol_acc=1e-3, lam_down=0.1,
                lam_jump=1.0, sticky_psd=False, acc_counts=False, reuse_ratio=0.3,
                lam_floor_tau=0.5, exact_retry=True, shift_tries=0)
