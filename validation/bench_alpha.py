@@ -30,8 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import quasistatic as qs  # noqa: E402
 import quasistatic.solvers as solvers  # noqa: E402
 from bench_severing import scene  # noqa: E402
-
-from quasistatic.transition import first_crossing, stress_drop  # noqa: E402
+from severing_ensembles import transition_z  # noqa: E402
 
 from quasistatic.solvers.geodesic import DEFAULT as GEO_DEFAULT  # noqa: E402
 
@@ -72,11 +71,9 @@ def run(W, c, max_events, alpha, seed=1, option="alpha"):
             cpu = time.process_time() - c0
     finally:
         solvers.relax = orig
-    ev = res.records
-    rel = ev[(ev["relaxed"] == 1) & (ev["n_bonds"] > 0)]
-    return dict(alpha=alpha, events=len(ev) - 1, cpu_s=cpu,
-                crossover=first_crossing(rel["z"], rel["bend_fraction"], 0.5, direction=-1),
-                drop=stress_drop(rel["z"], rel["sigma_xy"]), **tot)
+    tz = transition_z(res.records)
+    return dict(alpha=alpha, events=len(res.records) - 1, cpu_s=cpu,
+                crossover=tz["crossover"], drop=tz["stress_drop"], **tot)
 
 
 def main(argv=None):

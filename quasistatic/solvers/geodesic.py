@@ -169,14 +169,27 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
     F_lam = getattr(F, "lam", None) if F is not None else None
     es0 = eb0 = None
     need_refactor = False
+    x_A = psd_at_x = None  # the point A (and its PSD part, once needed) were assembled at
+
+    def psd_part():
+        # the PSD part at x, assembled at most once per point (a rejected step or a failed
+        # factorisation retries at the same x)
+        nonlocal psd_at_x
+        if psd_at_x is None:
+            psd_at_x = asm(model, x, psd=True)
+        return psd_at_x
+
     while fm >= ftol:
         if counts["nit"] >= maxiter:
             reason = "maxiter"
             break
         counts["nit"] += 1
         t0 = time.perf_counter()
-        A = asm(model, x)
-        B = asm(model, x, psd=True) if use_psd else A
+        if x is not x_A:  # x is rebound, never changed in place, when a step is accepted
+            A, x_A, psd_at_x = asm(model, x), x, None
+        # the operator of stale-factor PCG solves; with cg_refactor = 0 there are none and
+        # refactor() chooses B itself
+        B = psd_part() if use_psd and cg_refactor > 0 else A
         timer.add("assembly", t0)
         if not np.all(np.isfinite(A.data)):
             reason = "nonfinite"
@@ -230,7 +243,7 @@ def lm_geodesic(model, x, E, g, *, state, asm, dofs, ftol, maxiter, counts, time
             if F is None or not F.positive_definite:
                 psd_seen = True
                 use_psd = True
-                B = asm(model, x, psd=True)
+                B = psd_part()
                 F = pc.Factor(add_diag(B, lam), symbolic=stats.get("symbolic"),
                                backend=stats.get("factor_backend"))
                 counts["setups"] += 1
