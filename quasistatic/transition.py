@@ -15,6 +15,9 @@ transition point, or NaN when the curve does not show one (with the reason in ``
 * :func:`stress_drop` -- along decreasing ``z``: where ``sigma`` first falls an order of
   magnitude (``factor``) below its starting plateau (median of the first ``n_plateau``
   points), interpolated in ``log sigma``.
+* :func:`transition_z` -- all three along one severing run's records (the relaxed states
+  that still hold bonds): the crossover ``H_bend/H_total = 1/2``, the stress drop and the
+  nonaffinity peak, each against ``z``.
 * :func:`onset_by_bisection` -- for kappa = 0: the smallest strain at which a callable
   ``stress(gamma)`` exceeds a threshold, by bisection in ``log gamma``.
 
@@ -115,6 +118,29 @@ def stress_drop(z, sigma, *, factor=10.0, n_plateau=5) -> float:
         return math.nan
     ls = np.log(np.maximum(s, plateau * 1e-300))
     return first_crossing(z, ls, math.log(plateau / factor), direction=-1)
+
+
+def transition_z(records, *, stress="sigma_xy") -> dict:
+    """The transition connectivity along one severing run by each estimator:
+    ``{"crossover", "stress_drop", "peak_nonaffinity"}`` (floats, NaN where the run shows
+    none).
+
+    ``records`` is a run's record array (``SeveringResult.records`` or ``read_run(...)
+    ["events"]``) with fields ``relaxed``, ``n_bonds``, ``z``, ``bend_fraction``,
+    ``nonaffinity`` and ``stress`` (default ``"sigma_xy"``; e.g. ``"sigma_mode"`` for another
+    deformation mode).  Only relaxed records enter (between records a loose event's state
+    is not a minimum), and the collapse record (no bond left) is the end of the run, not a
+    state on the curve.  ``crossover`` is the first crossing of ``bend_fraction = 1/2`` along
+    decreasing ``z``; ``stress_drop`` and ``peak_nonaffinity`` as :func:`stress_drop` and
+    :func:`peak_location`.
+    """
+    r = np.asarray(records)
+    r = r[(r["relaxed"] == 1) & (r["n_bonds"] > 0)]
+    return dict(
+        crossover=first_crossing(r["z"], r["bend_fraction"], 0.5, direction=-1),
+        stress_drop=stress_drop(r["z"], r[stress]),
+        peak_nonaffinity=peak_location(r["z"], r["nonaffinity"]),
+    )
 
 
 def onset_by_bisection(stress, gamma_lo, gamma_hi, *, threshold=1e-9, rtol=1e-3,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from quasistatic.transition import (departure, first_crossing, mean_sem, onset_by_bisection,
-                                    peak_location, stress_drop)
+                                    peak_location, stress_drop, transition_z)
 
 
 def test_peak_location_log_gaussian():
@@ -66,3 +66,49 @@ def test_mean_sem():
     m, s, n = mean_sem([1.0, 2.0, 3.0, np.nan])
     assert (m, n) == (2.0, 3) and s == pytest.approx(1 / math.sqrt(3))
     assert math.isnan(mean_sem([])[0])
+
+
+def _records(z, frac, sigma, nonaff):
+    dt = np.dtype([("z", float), ("relaxed", np.int8), ("n_bonds", np.int64),
+                   ("bend_fraction", float), ("sigma_xy", float), ("sigma_mode", float),
+                   ("nonaffinity", float)])
+    r = np.zeros(len(z), dt)
+    r["z"], r["bend_fraction"], r["sigma_xy"], r["nonaffinity"] = z, frac, sigma, nonaff
+    r["sigma_mode"] = sigma[::-1]  # another stress column: must be the one read when named
+    r["relaxed"], r["n_bonds"] = 1, 1000
+    return r
+
+
+def test_transition_z_on_a_synthetic_run():
+    """The three estimators on one run's records, with the rows that are not states on the
+    curve (unrelaxed events between records, the collapse record) left out."""
+    z = np.linspace(4.0, 2.6, 141)
+    zx, zs, zp = 3.31, 3.2, 3.4
+    frac = 1 / (1 + np.exp((z - zx) / 0.03))  # H_bend/H_total rises through 1/2 at zx
+    sigma = np.exp(np.log(1e-2) + (np.log(1e-7) - np.log(1e-2)) / (1 + np.exp((z - zs) / 0.02)))
+    nonaff = np.exp(-((z - zp) / 0.1) ** 2)
+    r = _records(z, frac, sigma, nonaff)
+    clean = transition_z(r)
+    assert clean["crossover"] == pytest.approx(zx, abs=5e-3)
+    assert clean["stress_drop"] == pytest.approx(zs + 0.02 * math.log(4.0), abs=3e-3)
+    assert clean["peak_nonaffinity"] == pytest.approx(zp, abs=5e-3)
+    # rows that would move every estimator if they entered
+    bad = r.copy()
+    hi = np.abs(z - 3.7) < 0.05  # before any transition
+    bad["bend_fraction"][hi], bad["sigma_xy"][hi], bad["nonaffinity"][hi] = 0.9, 1e-12, 5.0
+    bad["relaxed"][hi] = 0  # unrelaxed events: their values are not minima
+    end = z > 3.95
+    bad["n_bonds"][end] = 0  # a "collapse" at the top: not a state
+    bad["sigma_xy"][end] = 1e-20
+    got = transition_z(bad)
+    for k in clean:
+        assert got[k] == pytest.approx(clean[k], abs=2e-3), k
+    # with the bad rows read the estimators do move: the filter is what keeps them
+    bad["relaxed"], bad["n_bonds"] = 1, 1000
+    moved = transition_z(bad)
+    assert abs(moved["crossover"] - clean["crossover"]) > 0.1
+    assert abs(moved["peak_nonaffinity"] - clean["peak_nonaffinity"]) > 0.1
+    # another stress column by name: sigma_mode rises along decreasing z, no drop
+    other = transition_z(r, stress="sigma_mode")
+    assert math.isnan(other["stress_drop"])
+    assert other["crossover"] == clean["crossover"]

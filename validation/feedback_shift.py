@@ -61,7 +61,7 @@ import numpy as np
 
 from quasistatic.io import read_run
 from quasistatic.sweep import SweepInterrupted, load_sweep, run_status, run_sweep
-from quasistatic.transition import first_crossing, mean_sem, peak_location, stress_drop
+from quasistatic.transition import mean_sem, transition_z
 
 SEED = 20261215
 GAMMAS = (0.05, 0.1, 0.2, 0.3)
@@ -103,17 +103,6 @@ def block_dir(runs, spec) -> str:
     cs = ",".join(f"{c:g}" for c in g["c"])
     return os.path.join(runs, f"W={g['W']}_gamma={g['gamma']:g}_kappa={g['kappa']:g}_"
                               f"z0={g['z0']:g}_c={cs}")
-
-
-def transition_z(ev) -> dict:
-    """z* of one run by every estimator (NaN when the run shows no transition)."""
-    r = ev[ev["relaxed"] == 1]
-    r = r[r["n_bonds"] > 0]  # the collapse record (nothing spans) is the end, not a state
-    return dict(
-        crossover=first_crossing(r["z"], r["bend_fraction"], 0.5, direction=-1),
-        stress_drop=stress_drop(r["z"], r["sigma_xy"]),
-        peak_nonaffinity=peak_location(r["z"], r["nonaffinity"]),
-    )
 
 
 def _children_cpu() -> float:

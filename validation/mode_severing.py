@@ -30,17 +30,15 @@ import numpy as np
 
 from quasistatic.io import read_run
 from quasistatic.severing import sever
-from quasistatic.transition import first_crossing, mean_sem, peak_location, stress_drop
+from quasistatic.transition import mean_sem
+from quasistatic.transition import transition_z as _transition_z
 
 ESTIMATORS = ("stress_drop", "crossover", "peak_nonaffinity")
 
 
-def transition_z(ev, stress="sigma_mode") -> dict:
-    r = ev[ev["relaxed"] == 1]
-    r = r[r["n_bonds"] > 0]
-    return dict(stress_drop=stress_drop(r["z"], r[stress]),
-                crossover=first_crossing(r["z"], r["bend_fraction"], 0.5, direction=-1),
-                peak_nonaffinity=peak_location(r["z"], r["nonaffinity"]))
+def transition_z(ev) -> dict:
+    """The package's estimators with the stress of the run's mode (``sigma_mode``)."""
+    return _transition_z(ev, stress="sigma_mode")
 
 
 def run(a, mode, eps, c, seed):

@@ -12,7 +12,7 @@ import numpy as np
 
 from quasistatic.io import read_run
 from quasistatic.sweep import GRID_KEYS, load_sweep, run_status, run_sweep
-from quasistatic.transition import first_crossing, peak_location, stress_drop
+from quasistatic.transition import transition_z  # noqa: F401  (re-exported to the scripts)
 
 RUN_DIR = os.path.join("validation", "out", "severing_runs")
 
@@ -44,15 +44,6 @@ def ensure(grid: dict, n_seeds: int, options: dict, out=RUN_DIR, workers=None, s
     return res
 
 
-def transition_z(ev) -> dict:
-    """The three estimators of the transition connectivity along one run (NaN if absent)."""
-    r = ev[ev["relaxed"] == 1]
-    r = r[r["n_bonds"] > 0]
-    return dict(
-        stress_drop=stress_drop(r["z"], r["sigma_xy"]),
-        crossover=first_crossing(r["z"], r["bend_fraction"], 0.5, direction=-1),
-        peak_nonaffinity=peak_location(r["z"], r["nonaffinity"]),
-    )
 
 
 def unconverged(tables) -> int:
