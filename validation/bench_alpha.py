@@ -77,7 +77,7 @@ def run(W, c, max_events, alpha, seed=1, option="alpha"):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, default=32)
     ap.add_argument("--c", type=float, default=-50.0)
     ap.add_argument("--max-events", type=int, default=200)

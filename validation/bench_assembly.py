@@ -24,7 +24,7 @@ def best(f, repeat):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, nargs="+", default=[32, 64, 128])
     ap.add_argument("--z", type=float, default=3.3)
     ap.add_argument("--kappa", type=float, default=1e-5)

@@ -45,7 +45,7 @@ def best(f, repeat):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, default=64)
     ap.add_argument("--state", choices=("relaxed", "affine"), default=None)
     ap.add_argument("--repeat", type=int, default=5)

@@ -29,7 +29,7 @@ def _cpu(fn, reps):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, nargs="+", default=[32, 64, 128])
     ap.add_argument("--cuts", type=int, default=0, help="cuts per W (0: down to z = 2.5)")
     ap.add_argument("--seed", type=int, default=1)

@@ -212,7 +212,7 @@ def runs_variant(c, event_ftol, event_check, first_ftol, first_check) -> bool:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--c", type=float, nargs="+", default=[-50.0, 0.0, 50.0])
     ap.add_argument("--max-events", type=int, default=0,

@@ -191,7 +191,7 @@ def bench(W: int, repeat: int) -> None:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, nargs="+", default=[64, 128])
     ap.add_argument("--repeat", type=int, default=40)
     a = ap.parse_args(argv)

@@ -178,7 +178,7 @@ def stored_onsets(path_, W, z, conv):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, default=64)
     ap.add_argument("--z", type=float, default=3.3, help="nominal connectivity")
     ap.add_argument("--z-convention", default="diluted", choices=list(Z_CONVENTIONS))

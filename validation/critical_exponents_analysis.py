@@ -426,7 +426,7 @@ def plot_mean_gc(res, path):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--out", default="validation/out_exponents")
     ap.add_argument("--figures", default=None, help="also copy figure and CSV there")
     ap.add_argument("--boot", type=int, default=200)

@@ -111,7 +111,7 @@ def sample_errors(a):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, default=32)
     ap.add_argument("--gamma", type=float, default=0.2, choices=sorted(WINDOW))
     ap.add_argument("--kappa", type=float, default=1e-5)

@@ -643,7 +643,7 @@ def plan(a) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--scale", type=float, default=1.0,
                     help="multiply the realizations (3 at gamma <= 0.1, 4 at 0.2, 0.3); "
                          ">= 2 adds W = 64, >= 4 adds W = 128")

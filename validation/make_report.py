@@ -19,7 +19,7 @@ def fmt(m, s=None, nd=3):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--out", default="validation/out")
     ap.add_argument("--docs", default="docs")
     a = ap.parse_args()

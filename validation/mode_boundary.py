@@ -158,7 +158,7 @@ def plot(summary, path, shear_csv=None):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--modes", nargs="+", default=["bulk", "uniaxial"],
                     choices=["shear", "pure", "bulk", "uniaxial"])
     ap.add_argument("--W", type=int, default=32)

@@ -97,7 +97,7 @@ def shear_reference(path, gamma):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--mode", default="bulk", choices=["bulk", "pure", "uniaxial", "shear"])
     ap.add_argument("--eps", type=float, default=0.05)
     ap.add_argument("--W", type=int, default=32)

@@ -106,7 +106,7 @@ def study_tables(runs, W) -> dict:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, default=16, help="size of figs 3 and 5 (feedback runs)")
     ap.add_argument("--W4", type=int, default=32, help="size of fig 4 (c = 0 runs)")
     ap.add_argument("--seeds", type=int, default=3)

@@ -278,7 +278,7 @@ def plot_literature(summary, path, reference=None):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, nargs="+", default=[16, 32])
     ap.add_argument("--z", type=float, nargs="+",
                     default=[2.8, 3.0, 3.2, 3.4, 3.6, 3.8, 3.9])

@@ -34,7 +34,7 @@ ESTIMATORS = ("stress_drop", "crossover", "peak_nonaffinity")
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, nargs="+", default=[16, 32], help="sizes of the c = 0 runs")
     ap.add_argument("--W-feedback", type=int, nargs="+", default=[16],
                     help="sizes of the c != 0 runs (each relaxes after every event)")

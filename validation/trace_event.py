@@ -63,7 +63,7 @@ def lowest_modes(model, x, k=6):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--W", type=int, default=32)
     ap.add_argument("--c", type=float, default=-50.0)
     ap.add_argument("--event", type=int, default=371, help="relaxation to trace (>= 1)")
