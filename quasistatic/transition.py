@@ -125,12 +125,13 @@ def transition_z(records, *, stress="sigma_xy") -> dict:
     ``{"crossover", "stress_drop", "peak_nonaffinity"}`` (floats, NaN where the run shows
     none).
 
-    ``records`` is a run's record array (``SeveringResult.records`` or ``read_run(...)
+    ``records`` is a run's record array (``SeverResult.records`` or ``read_run(...)
     ["events"]``) with fields ``relaxed``, ``n_bonds``, ``z``, ``bend_fraction``,
     ``nonaffinity`` and ``stress`` (default ``"sigma_xy"``; e.g. ``"sigma_mode"`` for another
-    deformation mode).  Only relaxed records enter (between records a loose event's state
-    is not a minimum), and the collapse record (no bond left) is the end of the run, not a
-    state on the curve.  ``crossover`` is the first crossing of ``bend_fraction = 1/2`` along
+    deformation mode).  Only rows with ``relaxed == 1`` enter (with ``c = 0`` or
+    ``event_ftol > 0`` the events between the record points are not minima at ``ftol``, their
+    mechanics NaN or loose), and the collapse record (no bond left) is the end of the run, not
+    a state on the curve.  ``crossover`` is the first crossing of ``bend_fraction = 1/2`` along
     decreasing ``z``; ``stress_drop`` and ``peak_nonaffinity`` as :func:`stress_drop` and
     :func:`peak_location`.
     """

@@ -44,7 +44,5 @@ def ensure(grid: dict, n_seeds: int, options: dict, out=RUN_DIR, workers=None, s
     return res
 
 
-
-
 def unconverged(tables) -> int:
     return int(sum(np.sum((t["relaxed"] == 1) & (t["converged"] == 0)) for t in tables))
