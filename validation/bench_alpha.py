@@ -30,9 +30,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import quasistatic as qs  # noqa: E402
 import quasistatic.solvers as solvers  # noqa: E402
 from bench_severing import scene  # noqa: E402
-from severing_ensembles import transition_z  # noqa: E402
 
 from quasistatic.solvers.geodesic import DEFAULT as GEO_DEFAULT  # noqa: E402
+from quasistatic.transition import transition_z  # noqa: E402
 
 DEFAULT_ALPHA = 0.75
 OPTIONS = {"alpha": DEFAULT_ALPHA, "cg_refactor": GEO_DEFAULT["cg_refactor"]}

@@ -30,15 +30,9 @@ import numpy as np
 
 from quasistatic.io import read_run
 from quasistatic.severing import sever
-from quasistatic.transition import mean_sem
-from quasistatic.transition import transition_z as _transition_z
+from quasistatic.transition import mean_sem, transition_z
 
 ESTIMATORS = ("stress_drop", "crossover", "peak_nonaffinity")
-
-
-def transition_z(ev) -> dict:
-    """The package's estimators with the stress of the run's mode (``sigma_mode``)."""
-    return _transition_z(ev, stress="sigma_mode")
 
 
 def run(a, mode, eps, c, seed):
@@ -124,7 +118,7 @@ def main(argv=None):
         ev, dt = run(a, a.mode, a.eps, c, s)
         cpu += dt
         per_c[c].append(ev)
-        tz = transition_z(ev)
+        tz = transition_z(ev, stress="sigma_mode")
         unconv = int(np.sum((ev["relaxed"] == 1) & (ev["converged"] == 0)))
         print(f"c={c:+g} seed={s}: " + " ".join(f"{k}={v:.3f}" for k, v in tz.items())
               + f"  [{len(ev) - 1} events, {unconv} unconverged, {dt:.0f} s CPU]",
@@ -132,7 +126,7 @@ def main(argv=None):
     rows = []
     base = {}
     for c, tabs in per_c.items():
-        tz = [transition_z(t) for t in tabs]
+        tz = [transition_z(t, stress="sigma_mode") for t in tabs]
         row = dict(mode=a.mode, eps=a.eps, W=a.W, kappa=a.kappa, c=c, n=len(tabs),
                    unconverged_events=int(sum(np.sum((t["relaxed"] == 1)
                                                      & (t["converged"] == 0)) for t in tabs)))

@@ -28,13 +28,13 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from severing_ensembles import ensure, transition_z  # noqa: E402
+from severing_ensembles import ensure  # noqa: E402
 
 from quasistatic.plots import (LABELS, _outside_legend, _top, above_floor,  # noqa: E402
                                band_legend, collapse_point, floor_line, param_title,
                                spanning)
 from quasistatic.sweep import bin_realizations  # noqa: E402
-from quasistatic.transition import mean_sem  # noqa: E402
+from quasistatic.transition import mean_sem, transition_z  # noqa: E402
 
 
 def _plt():

@@ -12,7 +12,6 @@ import numpy as np
 
 from quasistatic.io import read_run
 from quasistatic.sweep import GRID_KEYS, load_sweep, run_status, run_sweep
-from quasistatic.transition import transition_z  # noqa: F401  (re-exported to the scripts)
 
 RUN_DIR = os.path.join("validation", "out", "severing_runs")
 

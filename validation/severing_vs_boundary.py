@@ -26,9 +26,9 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from severing_ensembles import ensure, transition_z, unconverged  # noqa: E402
+from severing_ensembles import ensure, unconverged  # noqa: E402
 
-from quasistatic.transition import mean_sem  # noqa: E402
+from quasistatic.transition import mean_sem, transition_z  # noqa: E402
 
 ESTIMATORS = ("stress_drop", "crossover", "peak_nonaffinity")
 
