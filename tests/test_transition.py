@@ -85,7 +85,8 @@ def test_transition_z_on_a_synthetic_run():
     z = np.linspace(4.0, 2.6, 141)
     zx, zs, zp = 3.31, 3.2, 3.4
     frac = 1 / (1 + np.exp((z - zx) / 0.03))  # H_bend/H_total rises through 1/2 at zx
-    sigma = np.exp(np.log(1e-2) + (np.log(1e-7) - np.log(1e-2)) / (1 + np.exp((z - zs) / 0.02)))
+    sigma = np.exp(np.log(1e-2)
+                   + (np.log(1e-7) - np.log(1e-2)) / (1 + np.exp((z - zs) / 0.02)))
     nonaff = np.exp(-((z - zp) / 0.1) ** 2)
     r = _records(z, frac, sigma, nonaff)
     clean = transition_z(r)

@@ -22,8 +22,9 @@ factor is positive definite, else its PSD part (compressed-bond geometric and
 second-order bending terms dropped, ~ J^T J + tension terms).  Linear solves are PCG with
 a sparse factor (:mod:`.precond`) of ``B_f + lambda_f I`` from an earlier iteration (or
 event) as the preconditioner; the factor is renewed when PCG needs more than
-``cg_refactor`` iterations, and is used directly (no CG) when fresh.  By default ``cg_refactor = 0``: every
-step refactorises (a direct solve with a fresh factor; measured cheaper, see ``DEFAULT``).
+``cg_refactor`` iterations, and is used directly (no CG) when fresh.  By default
+``cg_refactor = 0``: every step refactorises (a direct solve with a fresh factor; measured
+cheaper, see ``DEFAULT``).
 
 This is a *phase*: it stops at ``max|f| < ftol`` (or when it stalls) and hands the point
 to the trust-region Newton loop, which certifies the minimum (inertia), follows negative
