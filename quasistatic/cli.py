@@ -11,7 +11,7 @@ converged (``relax``), 2 bad input (refused before any work, nothing written), 3
 failed during a run, 5 an I/O error during the work (``sweep``: 1 some runs failed, 4 some
 left to do), 130 stopped by SIGINT (Ctrl-C), 143 by SIGTERM (the current event was finished
 and the rows saved; the message says how to continue; `shear`: the strain steps done are in
-the file, status "interrupted: ...").
+the file, status "interrupted: ...", and `--resume` continues it).
 """
 from __future__ import annotations
 
@@ -328,9 +328,11 @@ def cmd_shear(args) -> int:
 
             if not isinstance(exc, ProtocolInterrupted):
                 raise
+            argv = list(getattr(args, "argv", None) or ["shear", "-o", args.out])
+            cont = ["quasistatic", *argv] + ([] if args.resume else ["--resume"])
             print(f"quasistatic shear: stopped by {exc.signal} after strain {exc.strain:.6g};"
-                  f" {exc.path} holds its {exc.n_rows} steps; a shear "
-                  f"protocol is not resumed: run it again to complete it", file=sys.stderr)
+                  f" {exc.path} holds its {exc.n_rows} steps.\ncontinue with: "
+                  f"{' '.join(shlex.quote(c) for c in cont)}", file=sys.stderr)
             return 128 + exc.signum
 
 
@@ -343,7 +345,7 @@ def _shear_locked(args, gammas) -> int:
         return _deform_locked(args, net, gammas)
     res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
                 preconditioner=args.preconditioner, out=args.out,
-                progress=False if args.quiet else None)
+                progress=False if args.quiet else None, resume=args.resume)
     print(f"{'gamma':>10} {'sigma_xy':>11} {'K':>11} {'Hb/Ht':>7} {'dGamma':>10}")
     for r in res.records:
         print(f"{r['gamma']:10.4g} {r['sigma_xy']:11.4e} {r['K']:11.4e} "
@@ -365,7 +367,8 @@ def _deform_locked(args, net, strains) -> int:
     for e in strains:
         check_strain(args.mode, e, "gamma_min/gamma_max")
     res = deform(net, args.mode, strains, refine=not args.no_refine, ftol=args.ftol,
-                 method=args.method, preconditioner=args.preconditioner, out=args.out)
+                 method=args.method, preconditioner=args.preconditioner, out=args.out,
+                 resume=args.resume)
     M = MODULUS_NAME[args.mode]
     print(f"mode {args.mode}:")
     print(f"{'strain':>10} {'sigma_mode':>11} {M:>11} {'nu':>7} {'F_yy':>9} {'Hb/Ht':>7} "
@@ -627,6 +630,9 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--preconditioner", default="auto", help="auto | factor | amg | jacobi")
     sh.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     sh.add_argument("-o", "--out", default="shear.h5", help="HDF5 output (default shear.h5)")
+    sh.add_argument("--resume", action="store_true",
+                    help="continue the stopped protocol in --out after its last step (the "
+                         "same network and options as the first call, checked)")
     sh.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
     sh.add_argument("--no-plot", action="store_true", help="do not write figures")
     sh.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -683,6 +689,7 @@ def main(argv=None) -> int:
         p.print_help()
         return 2
     args.explicit = _explicit_options(argv)
+    args.argv = argv  # (what a stopped job prints to continue it)
     from .severing import RelaxationError
 
     try:

@@ -154,15 +154,17 @@ def _checked_path(points, pmin, pmax, steps_per_decade, check, name, on_fail, re
 
 
 def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, refine_factor,
-                  max_refine, callback, stop=None, checkpoint=None):
+                  max_refine, callback, stop=None, checkpoint=None, start=None):
     """Step along ``points`` (strains, increasing); where the modulus ``row[key]`` changes by
     more than ``refine_factor`` (or changes sign) between accepted steps, redo the step in two
     halves (``midpoint(lo, hi)``, then ``hi``) from the previous accepted state, up to
     ``max_refine`` halvings per step.  ``step(p) -> row`` (``row[at]`` is its strain),
     ``save(row) -> state`` after a step is accepted, ``restore(prev_row, state)``;
     ``checkpoint(rows, n_refined)`` after every accepted step, and ``stop()`` true ends the
-    path there (a stop request).  Shared by :func:`shear` and :func:`deform`.  Returns
-    ``(rows, n_refined, stopped)``."""
+    path there (a stop request).  ``start = (rows, n_refined, state)`` continues a path whose
+    ``rows`` were done (a resume: ``state`` is ``save(rows[-1])`` of that run; only the points
+    after the last row's strain are stepped).  Shared by :func:`shear` and :func:`deform`.
+    Returns ``(rows, n_refined, stopped)``."""
     def changed_fast(a, b):
         Ka, Kb = a[key], b[key]
         if Ka <= 0 or Kb <= 0:
@@ -172,6 +174,10 @@ def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, ref
     rows, n_refined = [], 0
     queue = [(p, 0) for p in points]
     prev = prev_state = None
+    if start is not None:
+        rows, n_refined, prev_state = list(start[0]), int(start[1]), start[2]
+        prev = rows[-1]
+        queue = [(p, 0) for p in points if p > prev[at]]
     while queue:
         p, depth = queue.pop(0)
         row = step(p)
@@ -200,8 +206,7 @@ class ProtocolInterrupted(KeyboardInterrupt):
 
     A :class:`KeyboardInterrupt`, so code that handles Ctrl-C handles it.  Attributes:
     ``signal`` (name), ``signum``, ``strain`` (the last strain done), ``path``, ``n_rows``
-    (rows in the file).  A shear protocol is not resumed: run it again (the default schedule
-    takes ~10 CPU s at W = 32 and ~2.5 CPU min at W = 64 here, docs/usage.md).
+    (rows in the file).  Continue it with the same call and ``resume=True``.
     """
 
     def __init__(self, signum, strain, path, n_rows):
@@ -256,6 +261,61 @@ class _Output:
     def stop_requested(self) -> bool:
         return self.sig["signum"] is not None
 
+    def resume_point(self, net, points, dtype_names):
+        """The protocol stored in the output file, checked against this call before any work:
+        ``(rows, n_refined, network, finished)``.  The file must be a protocol of the same
+        mode, options and network (same lattice, bonds, mu and kappa) whose strains are the
+        schedule's up to its last row (with refinement midpoints between them)."""
+        from .io import open_h5, read_network, read_shear
+
+        if self.path is None:
+            raise ValueError("resume=True needs out (the file of the protocol to continue)")
+        if not os.path.exists(self.path):
+            raise ValueError(f"resume: out={self.path!r} does not exist (a protocol stopped "
+                             f"before its first step left nothing: start it without resume)")
+        d = read_shear(self.path)
+        stored, rec = d["params"], d["records"]
+        mode = self.mode or "shear"
+        smode = stored.get("mode", "shear")
+        smode = smode.decode() if isinstance(smode, bytes) else str(smode)
+        if smode != mode or tuple(rec.dtype.names) != tuple(dtype_names):
+            kind = "deform(mode=...)" if "strain" in rec.dtype.names else "shear()"
+            raise ValueError(f"resume: {self.path!r} holds a {kind} protocol of mode "
+                             f"{smode!r}, not this {mode!r} one")
+        for k, v in self.options.items():
+            sv = stored.get(k)
+            sv = sv.decode() if isinstance(sv, bytes) else sv
+            if isinstance(v, str):
+                same = str(sv) == v
+            else:
+                same = sv is not None and float(sv) == float(v)
+            if not same:
+                raise ValueError(f"resume: parameter {k} differs from the stored protocol "
+                                 f"({v!r} given, {sv!r} stored)")
+        with open_h5(self.path, "resume") as f:
+            snet = read_network(f["network"])
+        for k, a, b in (("W", net.lattice.W, snet.lattice.W), ("mu", net.mu, snet.mu),
+                        ("kappa", net.kappa, snet.kappa)):
+            if a != b:
+                raise ValueError(f"resume: the network's {k} differs from the stored "
+                                 f"protocol's ({a!r} given, {b!r} stored)")
+        if not np.array_equal(net.active, snet.active):
+            raise ValueError(f"resume: the network's bonds differ from the stored protocol's "
+                             f"({int(net.active.sum())} given, {int(snet.active.sum())} stored)")
+        if len(rec) == 0:
+            raise ValueError(f"resume: {self.path!r} holds no strain step")
+        at = rec[self.at]
+        done = points[points <= at[-1]]
+        if np.any(np.diff(at) <= 0) or not np.all(np.isin(done, at)):
+            raise ValueError(f"resume: the stored strains are not this schedule's up to "
+                             f"{self.at}={at[-1]:.6g} (another {self.at}_min, {self.at}_max or "
+                             f"steps_per_decade?)")
+        rows = [{k: r[k].item() for k in rec.dtype.names} for r in rec]
+        status = stored.get("status", "")
+        status = status.decode() if isinstance(status, bytes) else str(status)
+        n_refined = int(stored.get("n_refined", 0))
+        return rows, n_refined, snet, status == "finished"
+
     def checkpointer(self, net, timings):
         """The ``checkpoint`` of :func:`_refined_path` (the records so far, ``running``), or
         None without a file."""
@@ -309,7 +369,7 @@ class _Output:
 def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10,
           refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10, method="newton",
           preconditioner="auto", on_fail="raise", callback=None, progress=None,
-          out=None) -> ShearResult:
+          out=None, resume=False) -> ShearResult:
     """Quasi-static shear of ``net`` through a strain schedule.
 
     Parameters
@@ -325,6 +385,13 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
         ``<out>.lock``, refused at once if another holds it; rewritten atomically after every
         accepted step with ``status = "running"``, at the end ``"finished"``, after a stop
         request ``"interrupted: SIGTERM after strain ..."``, after an error ``"failed: ..."``)
+    resume : continue the protocol stored in ``out`` (interrupted, failed, or killed while
+        ``running``) after its last step, with the same ``net`` and options (checked before
+        any work: the same lattice, bonds, mu and kappa, the same schedule up to the last
+        stored strain, ftol, method and preconditioner).  The rows kept are the file's; the
+        next step starts from the stored positions with a fresh solver state, so its
+        minimum agrees with an uninterrupted protocol's to the force tolerance, not bit for
+        bit.  A ``"finished"`` file is returned as it is.  ``timings`` cover this call only.
 
     Returns
     -------
@@ -341,13 +408,28 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
                                ftol=ftol, method=method, preconditioner=preconditioner),
                      SHEAR_DTYPE, "gamma")
     return output.run(_shear, net, gammas, refine, refine_factor, max_refine, ftol, method,
-                      preconditioner, on_fail, callback)
+                      preconditioner, on_fail, callback, resume)
+
+
+def _resumed(output, net, points, dtype):
+    """``(start, network)`` of a resumed protocol, or the finished result itself."""
+    rows, n_refined, snet, finished = output.resume_point(net, points, dtype.names)
+    output.last = output.result(rows, snet, {}, n_refined)
+    if finished:
+        return None, output.last
+    return (rows, n_refined), snet
 
 
 def _shear(net, gammas, refine, refine_factor, max_refine, ftol, method, preconditioner,
-           on_fail, callback, output) -> ShearResult:
+           on_fail, callback, resume, output) -> ShearResult:
     from .solvers import relax
 
+    start = None
+    if resume:
+        start, got = _resumed(output, net, gammas, SHEAR_DTYPE)
+        if start is None:
+            return got
+        net = got
     net = net.copy()
     X = net.lattice.X
     state = None
@@ -385,7 +467,8 @@ def _shear(net, gammas, refine, refine_factor, max_refine, ftol, method, precond
         gammas, step, key="K", at="gamma", save=lambda row: net.x.copy(), restore=restore,
         midpoint=lambda lo, hi: math.sqrt(lo * hi), refine=refine, refine_factor=refine_factor,
         max_refine=max_refine, callback=callback, stop=output.stop_requested,
-        checkpoint=output.checkpointer(net, timings))
+        checkpoint=output.checkpointer(net, timings),
+        start=None if start is None else (*start, net.x.copy()))
     return output.finish(rows, net, timings, n_refined, stopped)
 
 
@@ -428,7 +511,7 @@ MODE_DTYPE = np.dtype([(k, _MODE_TYPES.get(k, "f8")) for k in MODE_COLUMNS])
 def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max=1.0,
            steps_per_decade=10, refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10,
            method="newton", preconditioner="auto", on_fail="raise", callback=None,
-           out=None) -> ShearResult:
+           out=None, resume=False) -> ShearResult:
     """Quasi-static deformation of ``net`` along ``mode`` (:data:`deformation.MODES`).
 
     As :func:`shear` (same schedule, warm starts with the affine increment, refinement where
@@ -439,8 +522,10 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
     stretch at every strain (:func:`deformation.relax_transverse`), warm-started by the
     previous step's ``d lam/d eps``.
 
-    Returns a :class:`ShearResult` whose records have :data:`MODE_DTYPE`; ``out`` and the
-    signals as in :func:`shear` (:class:`ProtocolInterrupted`).
+    Returns a :class:`ShearResult` whose records have :data:`MODE_DTYPE`; ``out``,
+    ``resume`` and the signals as in :func:`shear` (:class:`ProtocolInterrupted`; a resumed
+    ``uniaxial`` protocol takes the trend of its transverse stretch from the linear
+    response at the stored state).
     """
     from .deformation import check_mode, check_strain
 
@@ -451,14 +536,20 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
                                strain_max=float(strains[-1]), ftol=ftol, method=method,
                                preconditioner=preconditioner), MODE_DTYPE, "strain", mode=mode)
     return output.run(_deform, net, mode, strains, refine, refine_factor, max_refine, ftol,
-                      method, preconditioner, on_fail, callback)
+                      method, preconditioner, on_fail, callback, resume)
 
 
 def _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
-            preconditioner, on_fail, callback, output) -> ShearResult:
+            preconditioner, on_fail, callback, resume, output) -> ShearResult:
     from .deformation import deformation_gradient, mode_response, mode_stress, relax_transverse
     from .solvers import relax
 
+    start = None
+    if resume:
+        start, got = _resumed(output, net, strains, MODE_DTYPE)
+        if start is None:
+            return got
+        net = got
     net = net.copy()
     if net.F is None:
         net.set_deformation(net.F_matrix, affine=False)  # the same box, as a general one
@@ -535,11 +626,19 @@ def _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
         net.gamma = float(net.F[0, 1])
         trend.update(state[2])
 
+    if start is not None:
+        if mode == "uniaxial":  # the transverse stretch's trend at the stored state
+            eps = start[0][-1]["strain"]
+            last_lr.update(mode_response(net.model(), net.x.ravel(), mode, eps, X))
+        else:
+            last_lr["dlam"] = math.nan
+        start = (*start, save(start[0][-1]))
     rows, n_refined, stopped = _refined_path(
         strains, step_row, key="modulus", at="strain", save=save, restore=restore,
         midpoint=lambda lo, hi: math.sqrt(lo * hi) if lo > 0 and hi > 0 else 0.5 * (lo + hi),
         refine=refine, refine_factor=refine_factor, max_refine=max_refine, callback=callback,
-        stop=output.stop_requested, checkpoint=output.checkpointer(net, timings))
+        stop=output.stop_requested, checkpoint=output.checkpointer(net, timings),
+        start=start)
     return output.finish(rows, net, timings, n_refined, stopped)
 
 

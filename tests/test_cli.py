@@ -97,3 +97,18 @@ def test_shear_cli_sigterm_keeps_the_steps_and_exits_143(tmp_path):
     n = len(d["records"])
     assert 1 <= n < 121 and f"holds its {n} steps" in err
     assert not list(tmp_path.glob("*.lock")) and not list(tmp_path.glob("*.tmp"))
+    # the command it prints continues the protocol after its last step
+    import shlex
+
+    cont = [ln for ln in err.splitlines() if ln.startswith("continue with: ")]
+    assert len(cont) == 1, err
+    argv = shlex.split(cont[0][len("continue with: "):])
+    assert argv[0] == "quasistatic" and argv[-1] == "--resume"
+    r = subprocess.run([sys.executable, "-m", "quasistatic.cli", *argv[1:], "--quiet"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    d2 = qs.io.read_shear(out)
+    assert d2["params"]["status"] == "finished" and len(d2["records"]) > n
+    g = d2["records"]["gamma"]
+    assert np.all(np.diff(g) > 0) and g[-1] == 1.0
+    assert np.array_equal(d2["records"][:n], d["records"])  # the rows kept, unchanged

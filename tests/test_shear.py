@@ -86,8 +86,8 @@ def test_shear_protocol_in_a_sweep(tmp_path):
 # ---------------------------------------------------------------------------------------
 # the output file while the protocol runs: one writer, a checkpoint per step, signals
 # ---------------------------------------------------------------------------------------
-def _small():
-    return qs.make_network(8, 4.0, kappa=1e-3, gamma=0.0, seed=3)
+def _small(kappa=1e-3):
+    return qs.make_network(8, 4.0, kappa=kappa, gamma=0.0, seed=3)
 
 
 @pytest.mark.parametrize("mode", ["shear", "pure"])
@@ -190,3 +190,83 @@ def test_a_protocol_that_raises_keeps_its_steps_marked_failed(tmp_path):
     assert d["params"]["status"] == "failed: RuntimeError: boom"
     assert list(d["records"]["gamma"]) == [0.01, 0.02]
     assert not [f for f in tmp_path.iterdir() if f.name.endswith((".tmp", ".lock"))]
+
+
+@pytest.mark.parametrize("mode", ["shear", "pure", "uniaxial"])
+def test_a_stopped_protocol_resumes_after_its_last_step(tmp_path, mode):
+    """SIGTERM after the second strain, then the same call with resume=True: the rows kept
+    are the file's, the rest agrees with an uninterrupted protocol to the force tolerance
+    (the resumed step starts with a fresh solver state), and the file ends finished."""
+    import os
+    import signal
+
+    from quasistatic.io import read_shear
+    from quasistatic.shear import ProtocolInterrupted, deform
+
+    def run(**kw):
+        if mode == "shear":
+            return shear(_small(), strains, refine=False, **kw)
+        return deform(_small(), mode, strains, refine=False, **kw)
+
+    def cb(row):
+        if len(seen) == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+        seen.append(row)
+
+    strains = [0.01, 0.02, 0.04, 0.08]
+    out = tmp_path / "s.h5"
+    seen = []
+    with pytest.raises(ProtocolInterrupted):
+        run(callback=cb, out=str(out))
+    kept = read_shear(out)["records"]
+    assert len(kept) == 2
+    steps = []
+    res = run(out=str(out), resume=True, callback=steps.append)
+    at = "gamma" if mode == "shear" else "strain"
+    assert [r[at] for r in steps] == [0.04, 0.08]  # only the steps after the stored ones
+    d = read_shear(out)
+    assert d["params"]["status"] == "finished" and len(d["records"]) == 4
+    full = run()
+    for k in ("sigma_xy", "H_total", "bend_fraction", "nonaffinity"):
+        assert np.array_equal(d["records"][k][:2], kept[k]), k  # the stored rows, unchanged
+        assert np.array_equal(res.records[k], d["records"][k]), k
+        # a fresh solver state may end elsewhere within the force tolerance (1e-10)
+        np.testing.assert_allclose(res.records[k], full.records[k], rtol=1e-7, atol=1e-12,
+                                   err_msg=k)
+    if mode == "uniaxial":  # the transverse stretch, relaxed at every strain
+        np.testing.assert_allclose(res.records["F_yy"], full.records["F_yy"], rtol=1e-9)
+    np.testing.assert_allclose(res.network.x, full.network.x, atol=1e-7)
+    # a finished protocol is returned as it is, without new work
+    again = run(out=str(out), resume=True, callback=steps.append)
+    assert len(steps) == 2 and np.array_equal(again.records["H_total"], res.records["H_total"])
+
+
+def test_resume_refuses_another_protocol_before_any_work(tmp_path):
+    from quasistatic.shear import deform
+
+    out = tmp_path / "s.h5"
+    calls = []
+    with pytest.raises(ValueError, match="resume=True needs out"):
+        shear(_small(), [0.01, 0.02], resume=True, callback=calls.append)
+    with pytest.raises(ValueError, match="does not exist"):
+        shear(_small(), [0.01, 0.02], resume=True, out=str(out), callback=calls.append)
+    shear(_small(), [0.01, 0.02, 0.04], refine=False, out=str(out))
+    bad = [
+        (lambda: shear(_small(), [0.01, 0.02, 0.04], refine=False, ftol=1e-9, out=str(out),
+                       resume=True, callback=calls.append), "parameter ftol differs"),
+        (lambda: shear(_small(), [0.01, 0.03, 0.04], refine=False, out=str(out), resume=True,
+                       callback=calls.append), "not this schedule"),
+        (lambda: shear(_small(), [0.01, 0.02, 0.04, 0.08], refine=False, out=str(out),
+                       resume=True, callback=calls.append), "parameter gamma_max differs"),
+        (lambda: deform(_small(), "pure", [0.01, 0.02, 0.04], refine=False, out=str(out),
+                        resume=True, callback=calls.append), "mode 'shear', not this 'pure'"),
+        (lambda: shear(qs.make_network(8, 3.6, kappa=1e-3, seed=5), [0.01, 0.02, 0.04],
+                       refine=False, out=str(out), resume=True, callback=calls.append),
+         "bonds differ"),
+        (lambda: shear(_small(kappa=1e-2), [0.01, 0.02, 0.04], refine=False, out=str(out),
+                       resume=True, callback=calls.append), "kappa differs"),
+    ]
+    for f, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            f()
+    assert calls == []
