@@ -554,3 +554,16 @@ def test_feedback_shift_kappa_trend_keeps_the_sizes_apart():
     assert "| kappa |" in md and "| crossover | 1e-05 -> 0.0001 at W = 32 | 2 | 5.0" in md
     with pytest.raises(ValueError, match="varied must be 'W' or 'kappa'"):
         fs.trend(rows, "gamma")
+
+
+def test_factor_structure_smoke_and_bad_input(capsys):
+    import factor_structure as fs
+
+    r = fs.structure(8, repeat=1)
+    assert 1.0 >= r["share"][8] >= r["share"][32] >= r["share"][64] >= 0.0
+    assert r["madds"] > 0 and r["t"] > 0 and 1 <= r["widest"] <= r["n"]
+    assert fs.main(["--W", "8", "--repeat", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "dense Cholesky" in out and "bound" in out
+    with pytest.raises(SystemExit):
+        fs.main(["--W", "2"])

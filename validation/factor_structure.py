@@ -17,12 +17,18 @@ from __future__ import annotations
 import argparse
 import time
 
+import os
+import sys
+
 import numpy as np
 
-import quasistatic as q
-from quasistatic.solvers.assembly import HessianAssembler, add_diag
-from quasistatic.solvers.minimum import curvature_shift, reduced_dofs
-from quasistatic.solvers.precond import Factor
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_solve import supernodes  # noqa: E402
+
+import quasistatic as q  # noqa: E402
+from quasistatic.solvers.assembly import HessianAssembler, add_diag  # noqa: E402
+from quasistatic.solvers.minimum import curvature_shift, reduced_dofs  # noqa: E402
+from quasistatic.solvers.precond import Factor  # noqa: E402
 
 
 def dense_rate(k, repeat=20):
@@ -51,10 +57,9 @@ def structure(W, repeat=7):
     s = F.symbolic
     cnt = np.diff(s.Lp).astype(float)  # below-diagonal column counts of L
     n = s.n
-    cuts = [0] + [j for j in range(1, n)
-                  if not (s.parent[j - 1] == j and cnt[j - 1] == cnt[j] + 1)] + [n]
+    cuts = supernodes(s)[0]  # the fundamental supernodes, as bench_solve.py's supernodal solve
     width = np.diff(cuts)
-    fl = np.array([np.sum(cnt[a:b] ** 2) for a, b in zip(cuts[:-1], cuts[1:])])
+    fl = np.add.reduceat(cnt ** 2, cuts[:-1])
     return dict(n=n, nnz=int(cnt.sum()), madds=float(np.sum(cnt ** 2)), t=min(ts),
                 share={w: float(fl[width >= w].sum() / fl.sum()) for w in (8, 32, 64)},
                 widest=int(width.max()))
