@@ -411,26 +411,24 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
                       preconditioner, on_fail, callback, resume)
 
 
-def _resumed(output, net, points, dtype):
-    """``(start, network)`` of a resumed protocol, or the finished result itself."""
+def _starting_point(output, net, points, dtype, resume):
+    """``(start, network, finished)``: a copy of ``net`` to work on (``start`` None), or with
+    ``resume`` the stored protocol's rows and network (``finished``: its result when the
+    file is already finished, else None)."""
+    if not resume:
+        return None, net.copy(), None
     rows, n_refined, snet, finished = output.resume_point(net, points, dtype.names)
     output.last = output.result(rows, snet, {}, n_refined)
-    if finished:
-        return None, output.last
-    return (rows, n_refined), snet
+    return (rows, n_refined), snet, (output.last if finished else None)
 
 
 def _shear(net, gammas, refine, refine_factor, max_refine, ftol, method, preconditioner,
            on_fail, callback, resume, output) -> ShearResult:
     from .solvers import relax
 
-    start = None
-    if resume:
-        start, got = _resumed(output, net, gammas, SHEAR_DTYPE)
-        if start is None:
-            return got
-        net = got
-    net = net.copy()
+    start, net, finished = _starting_point(output, net, gammas, SHEAR_DTYPE, resume)
+    if finished is not None:
+        return finished
     X = net.lattice.X
     state = None
     timings = dict(relax=0.0, linear_response=0.0)
@@ -544,13 +542,9 @@ def _deform(net, mode, strains, refine, refine_factor, max_refine, ftol, method,
     from .deformation import deformation_gradient, mode_response, mode_stress, relax_transverse
     from .solvers import relax
 
-    start = None
-    if resume:
-        start, got = _resumed(output, net, strains, MODE_DTYPE)
-        if start is None:
-            return got
-        net = got
-    net = net.copy()
+    start, net, finished = _starting_point(output, net, strains, MODE_DTYPE, resume)
+    if finished is not None:
+        return finished
     if net.F is None:
         net.set_deformation(net.F_matrix, affine=False)  # the same box, as a general one
     X = net.lattice.X

@@ -146,13 +146,19 @@ def supernodes(s: L.Symbolic):
     return sn, rp, rows, Li
 
 
-def bench(W: int, repeat: int) -> None:
+def bench_matrix(W: int):
+    """The benchmark matrix: the PSD part of the reduced Hessian of the W x W bench network
+    (z = 3.3, kappa = 1e-5, gamma = 0.2, seed 1) at the affine state, plus tau/2."""
     net = q.make_network(W, 3.3, kappa=1e-5, gamma=0.2, seed=1)
     m = net.model()
     dofs, _ = reduced_dofs(m)
     A = HessianAssembler(m, dofs)(m, net.x.ravel(), psd=True)
     tau, _ = curvature_shift(A, 1e-10)
-    A = add_diag(A, 0.5 * tau)
+    return add_diag(A, 0.5 * tau)
+
+
+def bench(W: int, repeat: int) -> None:
+    A = bench_matrix(W)
     s = L.Symbolic(A, fill_ordering(A)[0])
     F = L.LDL(A, s)
     sn, rp, rows, Li = supernodes(s)

@@ -15,19 +15,15 @@ gathering and scattering (docs/performance.md, "Session 24").
 from __future__ import annotations
 
 import argparse
-import time
-
 import os
 import sys
+import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_solve import supernodes  # noqa: E402
+from bench_solve import bench_matrix, supernodes  # noqa: E402
 
-import quasistatic as q  # noqa: E402
-from quasistatic.solvers.assembly import HessianAssembler, add_diag  # noqa: E402
-from quasistatic.solvers.minimum import curvature_shift, reduced_dofs  # noqa: E402
 from quasistatic.solvers.precond import Factor  # noqa: E402
 
 
@@ -42,12 +38,7 @@ def dense_rate(k, repeat=20):
 
 
 def structure(W, repeat=7):
-    net = q.make_network(W, 3.3, kappa=1e-5, gamma=0.2, seed=1)
-    m = net.model()
-    dofs, _ = reduced_dofs(m)
-    A = HessianAssembler(m, dofs)(m, net.x.ravel(), psd=True)
-    tau, _ = curvature_shift(A, 1e-10)
-    A = add_diag(A, 0.5 * tau)
+    A = bench_matrix(W)
     F = Factor(A, backend="ldl")
     ts = []
     for _ in range(repeat):
