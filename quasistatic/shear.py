@@ -321,8 +321,10 @@ class _Output:
         None without a file."""
         if self.path is None:
             return None
-        return lambda rows, n_refined: self.write(self.result(rows, net, timings, n_refined),
-                                                  "running")
+        # a copy: the live network moves on into the next step, and a step that fails
+        # rewrites this result (failed()), which must hold the last accepted state
+        return lambda rows, n_refined: self.write(
+            self.result(rows, net.copy(), timings, n_refined), "running")
 
     def result(self, rows, net, timings, n_refined):
         rec = np.zeros(len(rows), dtype=self.dtype)
@@ -418,7 +420,7 @@ def _starting_point(output, net, points, dtype, resume):
     if not resume:
         return None, net.copy(), None
     rows, n_refined, snet, finished = output.resume_point(net, points, dtype.names)
-    output.last = output.result(rows, snet, {}, n_refined)
+    output.last = output.result(rows, snet.copy(), {}, n_refined)
     return (rows, n_refined), snet, (output.last if finished else None)
 
 

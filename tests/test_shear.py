@@ -270,3 +270,34 @@ def test_resume_refuses_another_protocol_before_any_work(tmp_path):
         with pytest.raises(ValueError, match=msg):
             f()
     assert calls == []
+
+
+def test_a_failed_step_leaves_the_last_accepted_state_and_resumes(tmp_path, monkeypatch):
+    """A step that raises keeps the rows before it, with the network of the last accepted
+    step (not the failed step's affinely sheared start); resume=True then completes it."""
+    import quasistatic.solvers as solvers
+    from quasistatic.io import open_h5, read_network, read_shear
+
+    out = tmp_path / "s.h5"
+    real, calls = solvers.relax, []
+
+    def flaky(*a, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("disk on fire")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(solvers, "relax", flaky)
+    strains = [0.01, 0.02, 0.04, 0.08]
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        shear(_small(), strains, refine=False, out=str(out))
+    d = read_shear(out)
+    assert d["params"]["status"].startswith("failed: RuntimeError") and len(d["records"]) == 2
+    with open_h5(out, "out") as f:
+        stored = read_network(f["network"])
+    assert stored.gamma == d["records"]["gamma"][-1] == 0.02
+    monkeypatch.setattr(solvers, "relax", real)
+    res = shear(_small(), strains, refine=False, out=str(out), resume=True)
+    full = shear(_small(), strains, refine=False)
+    assert len(res.records) == 4
+    np.testing.assert_allclose(res.records["sigma_xy"], full.records["sigma_xy"], rtol=1e-7)
