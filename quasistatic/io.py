@@ -710,8 +710,13 @@ def write_shear(path, result, options: dict) -> None:
             os.remove(tmp)
 
 
-def read_shear(path) -> dict:
+def read_shear(path, network: bool = False) -> dict:
+    """``{'params', 'records'}`` of a shear / deform protocol file, and with ``network`` its
+    ``network`` at the last strain (:func:`read_network`)."""
     with open_h5(path, "path") as f:
         if _plain(f.attrs.get("format")) != SHEAR_FORMAT:
             raise ValueError(f"path: {os.fspath(path)!r} is not a quasistatic shear run")
-        return dict(params=dict(f.attrs), records=f["records"][()])
+        out = dict(params=dict(f.attrs), records=f["records"][()])
+        if network:
+            out["network"] = read_network(f["network"])
+        return out

@@ -266,25 +266,24 @@ class _Output:
         ``(rows, n_refined, network, finished)``.  The file must be a protocol of the same
         mode, options and network (same lattice, bonds, mu and kappa) whose strains are the
         schedule's up to its last row (with refinement midpoints between them)."""
-        from .io import open_h5, read_network, read_shear
+        from .io import _plain, read_shear
 
         if self.path is None:
             raise ValueError("resume=True needs out (the file of the protocol to continue)")
         if not os.path.exists(self.path):
             raise ValueError(f"resume: out={self.path!r} does not exist (a protocol stopped "
                              f"before its first step left nothing: start it without resume)")
-        d = read_shear(self.path)
-        stored, rec = d["params"], d["records"]
+        d = read_shear(self.path, network=True)
+        stored = {k: _plain(v) for k, v in d["params"].items()}
+        rec, snet = d["records"], d["network"]
         mode = self.mode or "shear"
-        smode = stored.get("mode", "shear")
-        smode = smode.decode() if isinstance(smode, bytes) else str(smode)
+        smode = str(stored.get("mode", "shear"))
         if smode != mode or tuple(rec.dtype.names) != tuple(dtype_names):
             kind = "deform(mode=...)" if "strain" in rec.dtype.names else "shear()"
             raise ValueError(f"resume: {self.path!r} holds a {kind} protocol of mode "
                              f"{smode!r}, not this {mode!r} one")
         for k, v in self.options.items():
             sv = stored.get(k)
-            sv = sv.decode() if isinstance(sv, bytes) else sv
             if isinstance(v, str):
                 same = str(sv) == v
             else:
@@ -292,8 +291,6 @@ class _Output:
             if not same:
                 raise ValueError(f"resume: parameter {k} differs from the stored protocol "
                                  f"({v!r} given, {sv!r} stored)")
-        with open_h5(self.path, "resume") as f:
-            snet = read_network(f["network"])
         for k, a, b in (("W", net.lattice.W, snet.lattice.W), ("mu", net.mu, snet.mu),
                         ("kappa", net.kappa, snet.kappa)):
             if a != b:
@@ -311,10 +308,8 @@ class _Output:
                              f"{self.at}={at[-1]:.6g} (another {self.at}_min, {self.at}_max or "
                              f"steps_per_decade?)")
         rows = [{k: r[k].item() for k in rec.dtype.names} for r in rec]
-        status = stored.get("status", "")
-        status = status.decode() if isinstance(status, bytes) else str(status)
         n_refined = int(stored.get("n_refined", 0))
-        return rows, n_refined, snet, status == "finished"
+        return rows, n_refined, snet, stored.get("status") == "finished"
 
     def checkpointer(self, net, timings):
         """The ``checkpoint`` of :func:`_refined_path` (the records so far, ``running``), or
