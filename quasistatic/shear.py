@@ -153,6 +153,41 @@ def _checked_path(points, pmin, pmax, steps_per_decade, check, name, on_fail, re
     return points
 
 
+#: root attributes of a protocol file that only the protocol writes
+_OWN_ATTRS = ("status", "format", "format_version", "mode", "F", "package_version",
+              "environment", "z", "n_refined")
+
+
+def _checked_attrs(attrs, options, net) -> dict:
+    """``attrs`` of :func:`shear` / :func:`deform` checked before any work: str keys, plain
+    values (str, bool, int, float), none of the keys the file sets itself, and where a key is
+    also an option or a network parameter (``ftol``, ``kappa``, ``z_convention``, ...) the
+    same value, so that no attribute is silently replaced."""
+    from .io import generation_attrs
+
+    if attrs is None:
+        return {}
+    if not isinstance(attrs, dict):
+        raise ValueError(f"attrs must be a dict of str to str, bool, int or float, got "
+                         f"{type(attrs).__name__}")
+    fixed = {**options, "W": net.lattice.W, "kappa": net.kappa, "mu": net.mu,
+             **generation_attrs(net)}
+    for k, v in attrs.items():
+        if not isinstance(k, str) or not isinstance(v, (str, bool, int, float, np.number)):
+            raise ValueError(f"attrs: {k!r}: keys must be str and values str, bool, int or "
+                             f"float, got {type(v).__name__}")
+        if k in _OWN_ATTRS:
+            raise ValueError(f"attrs: {k!r} is written by the protocol itself (reserved: "
+                             f"{', '.join(_OWN_ATTRS)})")
+        if k in fixed:
+            f = fixed[k]
+            same = (str(f) == v if isinstance(v, str) or isinstance(f, str)
+                    else float(f) == float(v) or (math.isnan(float(f)) and math.isnan(float(v))))
+            if not same:
+                raise ValueError(f"attrs: {k}={v!r} differs from the protocol's own {k}={f!r}")
+    return dict(attrs)
+
+
 def _refined_path(points, step, *, key, at, save, restore, midpoint, refine, refine_factor,
                   max_refine, callback, stop=None, checkpoint=None, start=None):
     """Step along ``points`` (strains, increasing); where the modulus ``row[key]`` changes by
@@ -227,11 +262,12 @@ class _Output:
     into a stop after the current step (:mod:`quasistatic.signals`).  ``out = None``: none of
     it."""
 
-    def __init__(self, out, options, dtype, at, mode=None):
+    def __init__(self, out, options, dtype, at, mode=None, attrs=None):
         from .io import WriterLock, check_output_path
 
         self.path = None if out is None else check_output_path(out, "out")
         self.options, self.dtype, self.at, self.mode = options, dtype, at, mode
+        self.attrs = dict(attrs or {})
         self.lock = None if out is None else WriterLock(self.path, "out")
         self.sig = {"signum": None, "t": 0.0}
         self.last = None  # the result last written
@@ -335,7 +371,7 @@ class _Output:
             return
         from .io import write_shear
 
-        write_shear(self.path, res, {**self.options, "status": status})
+        write_shear(self.path, res, {**self.attrs, **self.options, "status": status})
         self.last = res
 
     def failed(self, exc):
@@ -366,7 +402,7 @@ class _Output:
 def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per_decade=10,
           refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10, method="newton",
           preconditioner="auto", on_fail="raise", callback=None, progress=None,
-          out=None, resume=False) -> ShearResult:
+          out=None, resume=False, attrs=None) -> ShearResult:
     """Quasi-static shear of ``net`` through a strain schedule.
 
     Parameters
@@ -389,6 +425,12 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
         next step starts from the stored positions with a fresh solver state, so its
         minimum agrees with an uninterrupted protocol's to the force tolerance, not bit for
         bit.  A ``"finished"`` file is returned as it is.  ``timings`` cover this call only.
+    attrs : extra root attributes of ``out`` (str keys; str, bool, int or float values),
+        written with every checkpoint, e.g. the parameters that made ``net`` (the sweep's
+        ``shear`` protocol stores its grid point so that an unfinished file is recognised and
+        resumed).  Keys the file sets itself (``status``, ``format``, ``mode``, ``z``, ...)
+        are refused; one that is also an option or a network parameter (``ftol``,
+        ``kappa``, ...) must have the same value.  Checked before any work.
 
     Returns
     -------
@@ -401,9 +443,10 @@ def shear(net: Network, gammas=None, *, gamma_min=1e-3, gamma_max=1.0, steps_per
     """
     gammas = _checked_path(gammas, gamma_min, gamma_max, steps_per_decade,
                            lambda g: check_params(gamma=g), "gammas", on_fail, refine_factor)
-    output = _Output(out, dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]),
-                               ftol=ftol, method=method, preconditioner=preconditioner),
-                     SHEAR_DTYPE, "gamma")
+    options = dict(gamma_min=float(gammas[0]), gamma_max=float(gammas[-1]), ftol=ftol,
+                   method=method, preconditioner=preconditioner)
+    output = _Output(out, options, SHEAR_DTYPE, "gamma",
+                     attrs=_checked_attrs(attrs, options, net))
     return output.run(_shear, net, gammas, refine, refine_factor, max_refine, ftol, method,
                       preconditioner, on_fail, callback, resume)
 
@@ -506,7 +549,7 @@ MODE_DTYPE = np.dtype([(k, _MODE_TYPES.get(k, "f8")) for k in MODE_COLUMNS])
 def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max=1.0,
            steps_per_decade=10, refine=True, refine_factor=2.0, max_refine=3, ftol=1e-10,
            method="newton", preconditioner="auto", on_fail="raise", callback=None,
-           out=None, resume=False) -> ShearResult:
+           out=None, resume=False, attrs=None) -> ShearResult:
     """Quasi-static deformation of ``net`` along ``mode`` (:data:`deformation.MODES`).
 
     As :func:`shear` (same schedule, warm starts with the affine increment, refinement where
@@ -518,18 +561,19 @@ def deform(net: Network, mode: str, strains=None, *, strain_min=1e-3, strain_max
     previous step's ``d lam/d eps``.
 
     Returns a :class:`ShearResult` whose records have :data:`MODE_DTYPE`; ``out``,
-    ``resume`` and the signals as in :func:`shear` (:class:`ProtocolInterrupted`; a resumed
-    ``uniaxial`` protocol takes the trend of its transverse stretch from the linear
-    response at the stored state).
+    ``resume``, ``attrs`` and the signals as in :func:`shear` (:class:`ProtocolInterrupted`;
+    a resumed ``uniaxial`` protocol takes the trend of its transverse stretch from the
+    linear response at the stored state).
     """
     from .deformation import check_mode, check_strain
 
     check_mode(mode)
     strains = _checked_path(strains, strain_min, strain_max, steps_per_decade,
                             lambda e: check_strain(mode, e), "strains", on_fail, refine_factor)
-    output = _Output(out, dict(mode=mode, strain_min=float(strains[0]),
-                               strain_max=float(strains[-1]), ftol=ftol, method=method,
-                               preconditioner=preconditioner), MODE_DTYPE, "strain", mode=mode)
+    options = dict(mode=mode, strain_min=float(strains[0]), strain_max=float(strains[-1]),
+                   ftol=ftol, method=method, preconditioner=preconditioner)
+    output = _Output(out, options, MODE_DTYPE, "strain", mode=mode,
+                     attrs=_checked_attrs(attrs, options, net))
     return output.run(_deform, net, mode, strains, refine, refine_factor, max_refine, ftol,
                       method, preconditioner, on_fail, callback, resume)
 
@@ -644,9 +688,12 @@ SHEAR_PROTOCOL_DEFAULTS = dict(W=16, z0=3.3, kappa=1e-5, mu=1.0, gamma_min=1e-3,
 def run_shear_protocol(params: dict, out_path) -> dict:
     """One realization for ``quasistatic sweep`` with ``protocol = "shear"``: a network at
     ``z0`` (grid keys W, z0, kappa; options gamma_min, gamma_max, steps_per_decade, refine,
-    ftol, on_fail, mu, z_convention) sheared through the schedule; writes the shear HDF5 file with
-    ``status = "finished"``.  A shear run is short, so an unfinished file is redone."""
+    ftol, on_fail, mu, z_convention) sheared through the schedule; the shear HDF5 file is
+    written after every accepted step (``status = "running"``, the parameters as root
+    attributes) and ends ``"finished"``.  An unfinished file (killed, stopped by a signal, or
+    failed) is resumed after its last stored step (:func:`shear` with ``resume=True``)."""
     from .network import make_network
+    from .sweep.protocols import run_status
 
     unknown = set(params) - set(SHEAR_PROTOCOL_DEFAULTS) - {"seed"}
     if unknown:
@@ -654,13 +701,14 @@ def run_shear_protocol(params: dict, out_path) -> dict:
     p = {**SHEAR_PROTOCOL_DEFAULTS, **params}
     net = make_network(int(p["W"]), float(p["z0"]), kappa=float(p["kappa"]), mu=float(p["mu"]),
                        seed=int(p["seed"]), z_convention=str(p["z_convention"]))
+    status = run_status(out_path)
+    # the sweep has checked a stored file's parameters against these; an unreadable one
+    # (junk left by a user: protocol files are replaced atomically) is started afresh
+    resume = status not in (None, "unreadable", "finished")
     res = shear(net, strain_schedule(p["gamma_min"], p["gamma_max"], int(p["steps_per_decade"])),
-                refine=bool(p["refine"]), ftol=float(p["ftol"]), on_fail=p["on_fail"])
-    from .io import write_shear
-
-    write_shear(out_path, res, {**{k: v for k, v in p.items() if k != "W"},
-                                "status": "finished"})
-    return dict(n_steps=len(res.records), n_refined=res.n_refined)
+                refine=bool(p["refine"]), ftol=float(p["ftol"]), on_fail=p["on_fail"],
+                out=out_path, resume=resume, attrs={k: v for k, v in p.items() if k != "W"})
+    return dict(resumed=resume, n_steps=len(res.records), n_refined=res.n_refined)
 
 
 def read_shear_events(path) -> np.ndarray:

@@ -83,6 +83,79 @@ def test_shear_protocol_in_a_sweep(tmp_path):
     assert np.nanmean(s["K"]["mean"][1, -2:]) > np.nanmean(s["K"]["mean"][0, -2:])
 
 
+class _Killed(BaseException):
+    """Not an Exception: the protocol's error path (``failed: ...``) is skipped, and the
+    file stays as a SIGKILL leaves it (``running``)."""
+
+
+def test_sweep_shear_run_resumes_an_unfinished_file(tmp_path, monkeypatch):
+    """A sweep's shear run killed after two steps (the file as the protocol left it,
+    ``running`` with the grid point's parameters) is resumed by the next run_sweep: the
+    stored rows kept bit for bit, the rest as an uninterrupted sweep's to the force
+    tolerance."""
+    import quasistatic.shear as shear_mod
+    from quasistatic.io import read_shear
+    from quasistatic.sweep import load_sweep, run_status, run_sweep
+
+    spec = dict(protocol="shear", seed=1, n_seeds=1, grid=dict(W=8, z0=3.9, kappa=1e-4),
+                options=dict(gamma_min=1e-2, gamma_max=0.3, steps_per_decade=3))
+    full = run_sweep(spec, tmp_path / "full", workers=1, verbose=False)
+    run = load_sweep(spec).runs()[0]
+    ref = read_shear(tmp_path / "full" / run.name)["records"]
+    assert len(ref) >= 4
+    path = tmp_path / "cut" / run.name
+    path.parent.mkdir()
+    seen, real = [], shear_mod.shear
+
+    def die(row):
+        seen.append(row)
+        if len(seen) == 2:
+            raise _Killed  # as a kill would: after the second step's checkpoint
+
+    monkeypatch.setattr(shear_mod, "shear", lambda *a, **kw: real(*a, **kw, callback=die))
+    with pytest.raises(_Killed):
+        shear_mod.run_shear_protocol(run.params, path)
+    monkeypatch.undo()
+    assert run_status(path) == "running"
+    kept = read_shear(path)["records"]
+    assert len(kept) == 2 and full.ok
+    rep = run_sweep(spec, tmp_path / "cut", workers=1, verbose=False)
+    assert rep.ok and rep.resumed == [run.name] and rep.executed == [run.name]
+    d = read_shear(path)
+    assert d["params"]["status"] == "finished" and d["params"]["seed"] == run.seed
+    rec = d["records"]
+    assert len(rec) == len(ref) and np.array_equal(rec["gamma"], ref["gamma"])
+    # the stored rows are not recomputed (their timings would differ)
+    assert np.array_equal(rec["relax_time"][:2], kept["relax_time"])
+    for k in ("sigma_xy", "H_total", "bend_fraction"):
+        assert np.array_equal(rec[k][:2], kept[k]), k
+        np.testing.assert_allclose(rec[k], ref[k], rtol=1e-7, atol=1e-12, err_msg=k)
+
+
+def test_attrs_are_checked_before_any_work(tmp_path):
+    from quasistatic.io import read_shear
+
+    out = tmp_path / "s.h5"
+    calls = []
+    for attrs, msg in (({"status": "x"}, "'status' is written by the protocol itself"),
+                       ({"ftol": 1e-8}, "ftol=1e-08 differs from the protocol's own"),
+                       ({"kappa": 0.5}, "kappa=0.5 differs"),
+                       ({"tag": [1, 2]}, "values str, bool, int or float"),
+                       ("tag", "attrs must be a dict")):
+        with pytest.raises(ValueError, match=msg):
+            shear(_small(), [0.01, 0.02], out=str(out), attrs=attrs, callback=calls.append)
+    from quasistatic.shear import deform
+
+    with pytest.raises(ValueError, match="'mode' is written by the protocol itself"):
+        deform(_small(), "pure", [0.01], out=str(out), attrs={"mode": "pure"},
+               callback=calls.append)
+    assert not calls and not out.exists()
+    shear(_small(), [0.01, 0.02], out=str(out), attrs={"tag": "run-7", "kappa": 1e-3,
+                                                        "ftol": 1e-10})
+    p = read_shear(out)["params"]
+    assert p["tag"] == "run-7" and p["status"] == "finished"
+
+
 # ---------------------------------------------------------------------------------------
 # the output file while the protocol runs: one writer, a checkpoint per step, signals
 # ---------------------------------------------------------------------------------------
