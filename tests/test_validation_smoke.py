@@ -567,3 +567,30 @@ def test_factor_structure_smoke_and_bad_input(capsys):
     assert "dense Cholesky" in out and "bound" in out
     with pytest.raises(SystemExit):
         fs.main(["--W", "2"])
+
+
+def test_feedback_shift_grid_table_places_each_point_in_its_cell():
+    import feedback_shift
+
+    def pt(W, kappa, gamma, c, v, e, n):
+        return dict(W=W, kappa=kappa, gamma=gamma, c=c, crossover_shift=v,
+                    crossover_shift_sem=e, crossover_shift_n=n)
+
+    summ = [pt(64, 1e-5, 0.2, 0.0, 0.0, 0.0, 4), pt(64, 1e-5, 0.2, -50.0, -0.245, 0.014, 4),
+            pt(64, 1e-5, 0.2, 20.0, 0.025, 0.008, 5), pt(64, 1e-4, 0.05, 20.0, 0.011, 0.012, 5),
+            pt(64, 1e-4, 0.05, -50.0, -0.031, 0.008, 16), pt(64, 1e-4, 0.2, -50.0, -0.03, 0.01, 4),
+            pt(32, 1e-5, 0.2, 50.0, math.nan, math.nan, 0)]
+    md = feedback_shift.shift_grid_markdown(summ)
+    t64 = md.split("W = 64:")[1]
+    rows = {tuple(c.strip() for c in ln.strip("|").split("|")[:2]):
+            [c.strip() for c in ln.strip("|").split("|")[2:]]
+            for ln in t64.splitlines() if ln.startswith("| ") and "gamma" not in ln
+            and "---" not in ln}
+    head = next(ln for ln in t64.splitlines() if ln.startswith("| kappa"))
+    assert head == "| kappa | gamma | c = -50 | c = +20 |"  # c = 0 has no column
+    # bold: t test at 5 % on n - 1 dof (3.13 s.e. resolves on 5 pairs, crit 2.78; 3.0 does
+    # not on 4, crit 3.18; 3.9 does on 16, crit 2.13)
+    assert rows[("1e-05", "0.2")] == ["**-0.245 ± 0.014 (4)**", "**+0.025 ± 0.008 (5)**"]
+    assert rows[("0.0001", "0.05")] == ["**-0.031 ± 0.008 (16)**", "+0.011 ± 0.012 (5)"]
+    assert rows[("0.0001", "0.2")] == ["-0.030 ± 0.010 (4)", "-"]  # no c = +20 point there
+    assert "W = 32:" in md and "| 1e-05 | 0.2 | - |" in md  # a point without a shift

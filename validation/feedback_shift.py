@@ -299,6 +299,40 @@ def markdown(summary) -> str:
     return "\n".join(lines) + "\n"
 
 
+def shift_grid_markdown(summary, est="crossover") -> str:
+    """The shifts Delta z* (paired, mean ± s.e. and the number of pairs) as one table per W
+    and estimator: a row per (kappa, gamma), a column per c != 0 (docs/validation.md
+    section 5); bold: a shift resolved from zero by a two-sided t test at the 5 % level on
+    its pairs (n - 1 degrees of freedom: 3.18 s.e. for four pairs, 2.26 for ten); "-"
+    where a point has none."""
+    from scipy.stats import t as student_t
+
+    S = {(s["W"], s["kappa"], s["gamma"], s["c"]): s for s in summary if s["c"] != 0}
+    out = []
+    for W in sorted({k[0] for k in S}):
+        cs = sorted({k[3] for k in S if k[0] == W})
+        rows = sorted({(k[1], k[2]) for k in S if k[0] == W})
+        lines = [f"Δz* ({est.replace('_', ' ')}, paired; pairs in brackets), W = {W}:", "",
+                 "| kappa | gamma | " + " | ".join(f"c = {c:+g}" for c in cs) + " |",
+                 "| --- | --- | " + " | ".join("---" for _ in cs) + " |"]
+        for kappa, gamma in rows:
+            cells = []
+            for c in cs:
+                s = S.get((W, kappa, gamma, c))
+                v = math.nan if s is None else s[f"{est}_shift"]
+                e = math.nan if s is None else s[f"{est}_shift_sem"]
+                if not np.isfinite(v):
+                    cells.append("-")
+                    continue
+                n = int(s[f"{est}_shift_n"])
+                t = f"{v:+.3f} ± {e:.3f} ({n})"
+                crit = student_t.ppf(0.975, n - 1) if n >= 2 else math.inf
+                cells.append(f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t)
+            lines.append(f"| {kappa:g} | {gamma:g} | " + " | ".join(cells) + " |")
+        out.append("\n".join(lines) + "\n")
+    return "\n".join(out)
+
+
 def comparisons(summary, est="crossover") -> list[dict]:
     """The shift at two points that differ in kappa only, or in W only (same gamma, c and the
     other parameter): both shifts, their difference (the second minus the first: larger
@@ -720,6 +754,8 @@ def main(argv=None) -> int:
     if comp:
         write_csv(comp, os.path.join(a.out, "feedback_shift_comparisons.csv"))
     with open(os.path.join(a.out, "feedback_shift_tables.md"), "w") as fh:
+        for e in ("crossover", "stress_drop"):
+            fh.write(shift_grid_markdown(summ, e) + "\n")
         fh.write(markdown(summ))
         for rows_e in comp_by.values():
             fh.write("\n" + comparisons_markdown(rows_e))
