@@ -594,3 +594,55 @@ def test_feedback_shift_grid_table_places_each_point_in_its_cell():
     assert rows[("0.0001", "0.05")] == ["**-0.031 ± 0.008 (16)**", "+0.011 ± 0.012 (5)"]
     assert rows[("0.0001", "0.2")] == ["-0.030 ± 0.010 (4)", "-"]  # no c = +20 point there
     assert "W = 32:" in md and "| 1e-05 | 0.2 | - |" in md  # a point without a shift
+
+
+def test_feedback_shift_z0_scan_slopes_and_main_start():
+    """A synthetic z0 scan: the shift grows linearly with the start, z*(0) does not; the
+    slopes, the chi^2 of z*(0) and the choice of one start per point are checked by hand."""
+    import feedback_shift as fs
+
+    def pt(z0, c, z, e, d, de, n=6):
+        return dict(W=32, gamma=0.2, kappa=1e-5, z0=z0, c=c, crossover=z, crossover_sem=e,
+                    crossover_n=n, crossover_shift=d, crossover_shift_sem=de,
+                    crossover_shift_n=n if c else 0)
+    z0s = [3.8, 3.9, 4.2, 4.6]
+    z_ref = [3.50, 3.48, 3.53, 3.49]          # c = 0: flat, scattered by 0.02
+    d50 = [0.05 + 0.25 * (z - 3.8) for z in z0s]  # c = +50: slope 0.25 exactly
+    summ = ([pt(z, 0.0, zr, 0.02, 0.0, 0.0) for z, zr in zip(z0s, z_ref)]
+            + [pt(z, 50.0, zr + d, 0.02, d, 0.01) for z, zr, d in zip(z0s, z_ref, d50)])
+    summ.append(dict(summ[0], gamma=0.1, z0=4.1))  # another strain, one start only
+    scan = {r["c"]: r for r in fs.z0_scan(summ)}
+    assert set(scan) == {0.0, 50.0}  # the single-start strain has no scan row
+    assert scan[50.0]["slope"] == pytest.approx(0.25, abs=1e-12)
+    x = np.array(z0s)
+    assert scan[50.0]["slope_sem"] == pytest.approx(0.01 / np.sqrt(np.sum((x - x.mean()) ** 2)))
+    zr = np.array(z_ref)
+    assert scan[0.0]["chi2"] == pytest.approx(np.sum((zr - zr.mean()) ** 2) / 0.02 ** 2)
+    assert scan[0.0]["dof"] == 3
+    b = np.polyfit(x, zr, 1)[0]  # equal weights: the ordinary slope
+    assert scan[0.0]["slope"] == pytest.approx(b)
+    # one start per point for the grid: the window's z0 (3.9 at gamma = 0.2), and the only
+    # one at gamma = 0.1
+    main = fs.main_z0(summ)
+    assert sorted((s["gamma"], s["z0"], s["c"]) for s in main) == [
+        (0.1, 4.1, 0.0), (0.2, 3.9, 0.0), (0.2, 3.9, 50.0)]
+    md = fs.z0_markdown(summ)
+    assert "| 4.6 | 3.490 ± 0.020 (6) | **+0.250 ± 0.010 (6)** |" in md
+    assert "c = +50: dΔz*/dz0 = +0.250 ± " in md
+    assert fs.z0_markdown(main) == "" and fs.z0_scan(main) == []
+
+
+def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):
+    import feedback_shift
+
+    with pytest.raises(SystemExit, match="2"):
+        feedback_shift.main(["--smoke", "--z0", "3.0", "--out", str(tmp_path)])
+    assert not (tmp_path / "feedback_runs").exists()  # refused before any work
+    assert feedback_shift.main(["--smoke", "--z0", "4.4", "4.8", "--out", str(tmp_path),
+                                "--workers", "1"]) == 0
+    summ = list(csv.DictReader(open(tmp_path / "feedback_shift_summary.csv")))
+    assert sorted({s["z0"] for s in summ}) == ["4.4", "4.8"] and len(summ) == 4
+    tables = (tmp_path / "feedback_shift_tables.md").read_text()
+    assert "The shift against the start z0 (crossover), W = 8" in tables
+    assert "| W | kappa | gamma | z0 | c |" in tables  # the per-point table names z0
+    assert (tmp_path / "feedback_shift_z0_crossover.png").stat().st_size > 5000

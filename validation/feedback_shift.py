@@ -285,18 +285,176 @@ def markdown(summary) -> str:
         f"{v:+.3f} ± {e:.3f}" if np.isfinite(e) else f"{v:+.3f}")
     g = lambda v, e: "-" if not np.isfinite(v) else (  # noqa: E731
         f"{v:.3f} ± {e:.3f}" if np.isfinite(e) else f"{v:.3f}")
-    lines = ["| W | kappa | gamma | c | runs | z* crossover | Δz* crossover (paired) | "
-             "Δz* unpaired | z* stress drop | Δz* stress drop (paired) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    starts = {}
+    for s in summary:
+        starts.setdefault((s["W"], s["gamma"], s["kappa"]), set()).add(s["z0"])
+    scan = any(len(v) > 1 for v in starts.values())  # a z0 column only for a z0 scan
+    lines = ["| W | kappa | gamma | " + ("z0 | " if scan else "") + "c | runs | z* crossover "
+             "| Δz* crossover (paired) | Δz* unpaired | z* stress drop | Δz* stress drop "
+             "(paired) |", "| --- | --- | --- | " + ("--- | " if scan else "")
+             + "--- | --- | --- | --- | --- | --- | --- |"]
     for s in summary:
         lines.append(
-            f"| {s['W']} | {s['kappa']:g} | {s['gamma']:g} | {s['c']:g} | {s['n']} | "
+            f"| {s['W']} | {s['kappa']:g} | {s['gamma']:g} | "
+            + (f"{s['z0']:g} | " if scan else "") + f"{s['c']:g} | {s['n']} | "
             f"{g(s['crossover'], s['crossover_sem'])} | "
             f"{f(s['crossover_shift'], s['crossover_shift_sem']) if s['c'] else ''} | "
             f"{f(s['crossover_shift_unpaired'], s['crossover_shift_unpaired_sem']) if s['c'] else ''} | "
             f"{g(s['stress_drop'], s['stress_drop_sem'])} | "
             f"{f(s['stress_drop_shift'], s['stress_drop_shift_sem']) if s['c'] else ''} |")
     return "\n".join(lines) + "\n"
+
+
+def main_z0(summary) -> list[dict]:
+    """The points at each (W, gamma, kappa)'s main start: the z0 nearest the strain's window
+    (:data:`WINDOW`), so that a z0 scan (:func:`z0_scan`) does not enter the grid tables,
+    the comparisons in W and kappa or the figures against gamma as duplicate points."""
+    best = {}
+    for s in summary:
+        key = (s["W"], s["gamma"], s["kappa"])
+        d = abs(s["z0"] - window(s["gamma"])[0])
+        if key not in best or d < best[key][0] - 1e-12:
+            best[key] = (d, s["z0"])
+    return [s for s in summary if s["z0"] == best[(s["W"], s["gamma"], s["kappa"])][1]]
+
+
+def _wls_slope(x, y, e):
+    """Weighted least-squares slope of ``y`` against ``x`` (weights ``1/e^2``) and its
+    standard error from those weights; NaN with fewer than two finite points."""
+    x, y, e = (np.asarray(v, float) for v in (x, y, e))
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(e) & (e > 0)
+    if ok.sum() < 2 or np.ptp(x[ok]) == 0:
+        return math.nan, math.nan
+    w = 1.0 / e[ok] ** 2
+    xm = np.sum(w * x[ok]) / np.sum(w)
+    sxx = np.sum(w * (x[ok] - xm) ** 2)
+    return float(np.sum(w * (x[ok] - xm) * y[ok]) / sxx), float(1.0 / math.sqrt(sxx))
+
+
+def z0_scan(summary, est="crossover") -> list[dict]:
+    """For every (W, gamma, kappa, c) run at two or more starts z0: the slope of the shift
+    Delta z* against z0 (weighted least squares, weights 1/s.e.^2: does a longer head start
+    above the transition let the feedback move it further?) and, at c = 0, the slope of z*
+    itself and the chi^2 of its values about their weighted mean (c = 0 severs uniformly
+    at random, so z*(0) should not depend on where the run started).  Rows: W, gamma,
+    kappa, c, z0s, slope, slope_sem, and for c = 0 chi2, dof, p."""
+    from scipy import stats
+
+    groups = {}
+    for s in summary:
+        groups.setdefault((s["W"], s["gamma"], s["kappa"], s["c"]), []).append(s)
+    out = []
+    for (W, g, k, c), sel in sorted(groups.items()):
+        sel = sorted(sel, key=lambda s: s["z0"])
+        if len(sel) < 2:
+            continue
+        key = est if c == 0 else f"{est}_shift"
+        x = [s["z0"] for s in sel]
+        y = [s[key] for s in sel]
+        e = [s[f"{key}_sem"] for s in sel]
+        b, be = _wls_slope(x, y, e)
+        row = dict(estimator=est, W=W, gamma=g, kappa=k, c=c, z0s=x, slope=b, slope_sem=be)
+        if c == 0:
+            yy, ee = np.array(y, float), np.array(e, float)
+            ok = np.isfinite(yy) & np.isfinite(ee) & (ee > 0)
+            w = 1.0 / ee[ok] ** 2
+            mean = np.sum(w * yy[ok]) / np.sum(w) if ok.any() else math.nan
+            chi2 = float(np.sum(w * (yy[ok] - mean) ** 2))
+            dof = int(ok.sum()) - 1
+            row.update(chi2=chi2, dof=dof,
+                       p=float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan)
+        out.append(row)
+    return out
+
+
+def z0_markdown(summary, est="crossover") -> str:
+    """The z0 scan as markdown: per (W, gamma, kappa) run at two or more starts, a row per
+    z0 with z*(0) and the shift at every c (paired, mean ± s.e. (pairs); bold as in
+    :func:`shift_grid_markdown`), then the slopes of :func:`z0_scan`; "" without a scan."""
+    from scipy.stats import t as student_t
+
+    scan = z0_scan(summary, est)
+    if not scan:
+        return ""
+    out = []
+    for (W, g, k) in sorted({(r["W"], r["gamma"], r["kappa"]) for r in scan}):
+        sel = [s for s in summary if (s["W"], s["gamma"], s["kappa"]) == (W, g, k)]
+        cs = sorted({s["c"] for s in sel if s["c"] != 0})
+        by = {(s["z0"], s["c"]): s for s in sel}
+        lines = [f"The shift against the start z0 ({est.replace('_', ' ')}), W = {W}, "
+                 f"gamma = {g:g}, kappa = {k:g}:", "",
+                 "| z0 | z*(c = 0) | " + " | ".join(f"Δz*, c = {c:+g}" for c in cs) + " |",
+                 "| --- | --- | " + " | ".join("---" for _ in cs) + " |"]
+        for z0 in sorted({s["z0"] for s in sel}):
+            s0 = by.get((z0, 0.0))
+            cells = ["-" if s0 is None or not np.isfinite(s0[est]) else
+                     f"{s0[est]:.3f} ± {s0[est + '_sem']:.3f} ({int(s0[est + '_n'])})"]
+            for c in cs:
+                s = by.get((z0, c))
+                v = math.nan if s is None else s[f"{est}_shift"]
+                if not np.isfinite(v):
+                    cells.append("-")
+                    continue
+                e, n = s[f"{est}_shift_sem"], int(s[f"{est}_shift_n"])
+                t = f"{v:+.3f} ± {e:.3f} ({n})"
+                crit = student_t.ppf(0.975, n - 1) if n >= 2 else math.inf
+                cells.append(f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t)
+            lines.append(f"| {z0:g} | " + " | ".join(cells) + " |")
+        lines.append("")
+        for r in (r for r in scan if (r["W"], r["gamma"], r["kappa"]) == (W, g, k)):
+            what = "z*" if r["c"] == 0 else "Δz*"
+            extra = (f"; chi^2 of z*(0) about its mean {r['chi2']:.1f} for {r['dof']} "
+                     f"(p = {r['p']:.2g})" if r["c"] == 0 else "")
+            lines.append(f"* c = {r['c']:+g}: d{what}/dz0 = {r['slope']:+.3f} ± "
+                         f"{r['slope_sem']:.3f}{extra}")
+        out.append("\n".join(lines) + "\n")
+    return "\n".join(out)
+
+
+def plot_z0(summary, out, est="crossover") -> list[str]:
+    """The z0 scan: (a) Delta z* against z0 per c, (b) z* itself against z0 per c (c = 0
+    included), one pair of panels per (W, gamma, kappa) run at two or more starts; +- 1
+    s.e. (of paired differences for the shifts).  Nothing without a scan."""
+    keys = sorted({(r["W"], r["gamma"], r["kappa"]) for r in z0_scan(summary, est)})
+    if not keys:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quasistatic.plots import tex_number
+
+    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    fig, ax = plt.subplots(len(keys), 2, figsize=(10.5, 4.2 * len(keys)), squeeze=False,
+                           layout="constrained")
+    for i, (W, g, k) in enumerate(keys):
+        sel = [s for s in summary if (s["W"], s["gamma"], s["kappa"]) == (W, g, k)]
+        for c in sorted({s["c"] for s in sel}):
+            cur = sorted((s for s in sel if s["c"] == c), key=lambda s: s["z0"])
+            col = plt.cm.coolwarm((c + 50) / 100)
+            x = [s["z0"] + 0.004 * c / 50 for s in cur]
+            for a, key in ((ax[i, 0], f"{est}_shift"), (ax[i, 1], est)):
+                if a is ax[i, 0] and c == 0:
+                    continue
+                a.errorbar(x, [s[key] for s in cur],
+                           yerr=np.nan_to_num([s[f"{key}_sem"] for s in cur]), capsize=3,
+                           marker="o", color=col if c else "k", label=f"$c = {c:g}$")
+        ttl = rf"$W = {W}$, $\gamma = {g:g}$, $\kappa = {tex_number(k)}$"
+        ax[i, 0].axhline(0, color="k", lw=0.5)
+        ax[i, 0].set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
+        ax[i, 0].set_title("(a) the shift against the start, " + ttl, fontsize="medium")
+        ax[i, 1].set_ylabel(r"$z^*$")
+        ax[i, 1].set_title("(b) the transition itself, " + ttl, fontsize="medium")
+        for a in ax[i]:
+            a.set_xlabel(r"start $z_0$")
+            a.legend(fontsize="small")
+    fig.suptitle(f"the feedback shift against the start z0, z* by {name}; mean "
+                 r"$\pm$ 1 s.e. over realizations", fontsize="medium")
+    path = os.path.join(out, f"feedback_shift_z0_{est}.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
 
 
 def shift_grid_markdown(summary, est="crossover") -> str:
@@ -672,7 +830,8 @@ def plan(a) -> list[dict]:
         for k in kappas:
             for g in gammas:
                 n = a.seeds if a.seeds else max(1, int(round(SEEDS.get(g, 3) * a.scale)))
-                specs.append(block_spec(W, g, k, cs, n))
+                for z0 in a.z0 or [None]:
+                    specs.append(block_spec(W, g, k, cs, n, z0=z0))
     return specs
 
 
@@ -685,6 +844,11 @@ def main(argv=None) -> int:
     ap.add_argument("--gamma", type=float, nargs="+", help=f"strains (default {GAMMAS})")
     ap.add_argument("--kappa", type=float, nargs="+", help=f"bending (default {KAPPAS})")
     ap.add_argument("--c", type=float, nargs="+", help=f"feedback (default {CS}; 0 added)")
+    ap.add_argument("--z0", type=float, nargs="+",
+                    help="starting connectivities, one block each (default: the strain's "
+                         "window, " + ", ".join(f"{WINDOW[g][0]:g} at {g:g}" for g in GAMMAS)
+                         + "); a scan separates the shift's dependence on strain from that "
+                         "on the head start above z*")
     ap.add_argument("--seeds", type=int, help="realizations per point (overrides --scale)")
     ap.add_argument("--first-seed", type=int, default=0, metavar="R",
                     help="run realizations R, R+1, ... only (0-based; the earlier ones are "
@@ -714,16 +878,23 @@ def main(argv=None) -> int:
     for g in a.gamma or []:
         if not 0 < g <= 1:
             ap.error(f"--gamma must lie in (0, 1], got {g}")
+    for z0 in a.z0 or []:
+        # the floor of every strain's window must lie below the start
+        zmin = max(window(g)[1] for g in (a.gamma or GAMMAS))
+        if not (math.isfinite(z0) and zmin < z0 <= 6):
+            ap.error(f"--z0 must lie in ({zmin:g}, 6] (above the runs' floor z_min), "
+                     f"got {z0}")
     os.makedirs(a.out, exist_ok=True)
     if a.plot_csv:
         summ = read_summary_csv(a.plot_csv)
         for e in ("crossover", "stress_drop"):
-            for f in plot(summ, a.out, e):
+            for f in plot(main_z0(summ), a.out, e) + plot_z0(summ, a.out, e):
                 print("wrote", f)
         return 0
     runs = a.runs or os.path.join(a.out, "feedback_runs")
     if a.smoke:
-        specs = [block_spec(8, 0.2, 1e-4, [0.0, 50.0], 2, z0=4.4, z_min=3.0, sigma_min=0.0)]
+        specs = [block_spec(8, 0.2, 1e-4, [0.0, 50.0], 2, z0=z0, z_min=3.0, sigma_min=0.0)
+                 for z0 in a.z0 or [4.4]]
     else:
         specs = plan(a)
     for sp in specs:
@@ -746,9 +917,12 @@ def main(argv=None) -> int:
     if not rows:
         print("no finished run under", runs)
         return 1
-    summ = summarize(rows)
+    summ_all = summarize(rows)
+    # the grid tables, comparisons and figures against gamma: one start per point; a z0
+    # scan has tables and figures of its own
+    summ = main_z0(summ_all)
     write_csv(rows, os.path.join(a.out, "feedback_shift_realizations.csv"))
-    write_csv(summ, os.path.join(a.out, "feedback_shift_summary.csv"))
+    write_csv(summ_all, os.path.join(a.out, "feedback_shift_summary.csv"))
     comp_by = {e: comparisons(summ, e) for e in ("crossover", "stress_drop")}
     comp = comp_by["crossover"] + comp_by["stress_drop"]
     if comp:
@@ -756,7 +930,11 @@ def main(argv=None) -> int:
     with open(os.path.join(a.out, "feedback_shift_tables.md"), "w") as fh:
         for e in ("crossover", "stress_drop"):
             fh.write(shift_grid_markdown(summ, e) + "\n")
-        fh.write(markdown(summ))
+        fh.write(markdown(summ_all))
+        for e in ("crossover", "stress_drop"):
+            md = z0_markdown(summ_all, e)
+            if md:
+                fh.write("\n" + md)
         for rows_e in comp_by.values():
             fh.write("\n" + comparisons_markdown(rows_e))
         for kind, where in (("W", "3i"), ("kappa", "3j")):
@@ -768,12 +946,12 @@ def main(argv=None) -> int:
              ("realizations.csv", "summary.csv", "tables.md")
              + (("comparisons.csv",) if comp else ())]
     for e in ("crossover", "stress_drop"):
-        files += plot(summ, a.out, e)
+        files += plot(summ, a.out, e) + plot_z0(summ_all, a.out, e)
     for f in files:
         print("wrote", f)
     print(f"\n{'W':>4} {'kappa':>6} {'gamma':>5} {'c':>5} {'n':>2} {'z*(Hb/H=1/2)':>15} "
           f"{'dz* paired':>16} {'dz* unpaired':>16} {'z*(drop)':>15} {'dz*(drop)':>16}")
-    for s in summ:
+    for s in summ_all:
         f = lambda v, e: f"{v:+.3f}+-{e:.3f}"  # noqa: E731
         print(f"{s['W']:>4} {s['kappa']:>6.0e} {s['gamma']:>5.2f} {s['c']:>5.0f} {s['n']:>2} "
               f"{f(s['crossover'], s['crossover_sem']):>15} "
