@@ -19,6 +19,14 @@ difference; its mean and standard error are over r.  Since each block's grid is 
 both kappas) share their networks too.  The unpaired estimate (difference of the means,
 errors in quadrature) is written beside it.
 
+**Starts.**  ``--z0`` runs one block per start z0 (a scan): the grid tables, the comparisons
+in W and kappa and the figures against gamma use one start per (W, gamma, kappa), the one
+nearest the strain's window (:func:`main_z0`); the scan gets its own table (``z0_markdown``:
+z*(0) and every shift per z0, the slope of each against z0) and figure
+(``feedback_shift_z0_*.png``).  c = 0 severs at random, so z*(0) by the energy crossover
+should not depend on z0 (the table gives its chi^2); the stress drop is measured against the
+starting plateau and so does depend on it.
+
 **Windows.**  Each strain has its own start and stop, chosen around its transition
 (:data:`WINDOW`): z0 well above z_c(gamma) (at gamma = 0.05 the networks at z0 = 3.9 start
 out bending dominated at kappa = 1e-4, so z0 = 4.2 there), z_min below the lowest z* expected
@@ -37,6 +45,8 @@ never repeated, raising ``--seeds``/``--scale`` adds realizations, a killed call
     python validation/feedback_shift.py --W 64 --gamma 0.2 --kappa 1e-5 --c -50 0 50 --seeds 2
     python validation/feedback_shift.py --W 64 --gamma 0.3 --c -20 20 --seeds 3 --first-seed 1
                                         # realizations 1, 2 only (0 kept elsewhere)
+    python validation/feedback_shift.py --W 32 --gamma 0.2 --kappa 1e-5 --c -50 50 \
+        --z0 3.8 3.9 4.2 4.6 --seeds 6 --out validation/out_z0   # the shift against the start
     python validation/feedback_shift.py --reduce-only    # tables and figures from the runs
     python validation/feedback_shift.py --plot-csv docs/figures/feedback_shift_summary.csv
     python validation/feedback_shift.py --smoke          # seconds (W = 8), for the tests
