@@ -602,7 +602,7 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     import feedback_shift as fs
 
     def pt(z0, c, z, e, d, de, n=6):
-        return dict(W=32, gamma=0.2, kappa=1e-5, z0=z0, c=c, crossover=z, crossover_sem=e,
+        return dict(W=32, gamma=0.2, kappa=1e-5, z0=z0, c=c, n=6, crossover=z, crossover_sem=e,
                     crossover_n=n, crossover_shift=d, crossover_shift_sem=de,
                     crossover_shift_n=n if c else 0)
     z0s = [3.8, 3.9, 4.2, 4.6]
@@ -611,7 +611,15 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     summ = ([pt(z, 0.0, zr, 0.02, 0.0, 0.0) for z, zr in zip(z0s, z_ref)]
             + [pt(z, 50.0, zr + d, 0.02, d, 0.01) for z, zr, d in zip(z0s, z_ref, d50)])
     summ.append(dict(summ[0], gamma=0.1, z0=4.1))  # another strain, one start only
+    # c = -50 at z0 = 5.0: five of six runs stopped at z_min before crossing (censored);
+    # the other points lie on a line of slope -0.5
+    summ += [pt(z, -50.0, zr - 0.5 * (z - 3.8), 0.02, -0.5 * (z - 3.8), 0.01)
+             for z, zr in zip(z0s, z_ref)]
+    summ.append(pt(5.0, -50.0, 3.3, math.nan, -0.2, math.nan, n=1))
     scan = {r["c"]: r for r in fs.z0_scan(summ)}
+    assert scan[-50.0]["slope"] == pytest.approx(-0.5, abs=1e-12)
+    assert scan[-50.0]["z0s"] == z0s  # the censored start left out
+    del scan[-50.0]
     assert set(scan) == {0.0, 50.0}  # the single-start strain has no scan row
     assert scan[50.0]["slope"] == pytest.approx(0.25, abs=1e-12)
     x = np.array(z0s)
@@ -625,10 +633,11 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     # one at gamma = 0.1
     main = fs.main_z0(summ)
     assert sorted((s["gamma"], s["z0"], s["c"]) for s in main) == [
-        (0.1, 4.1, 0.0), (0.2, 3.9, 0.0), (0.2, 3.9, 50.0)]
+        (0.1, 4.1, 0.0), (0.2, 3.9, -50.0), (0.2, 3.9, 0.0), (0.2, 3.9, 50.0)]
     md = fs.z0_markdown(summ)
-    assert "| 4.6 | 3.490 ± 0.020 (6) | **+0.250 ± 0.010 (6)** |" in md
+    assert "| 4.6 | 3.490 ± 0.020 (6) | **-0.400 ± 0.010 (6)** | **+0.250 ± 0.010 (6)** |" in md
     assert "c = +50: dΔz*/dz0 = +0.250 ± " in md
+    assert "| 5 | - | -0.200 (1); 5 of 6 runs not there by z_min | - |" in md
     assert fs.z0_markdown(main) == "" and fs.z0_scan(main) == []
 
 

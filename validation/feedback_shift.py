@@ -346,8 +346,9 @@ def z0_scan(summary, est="crossover") -> list[dict]:
     Delta z* against z0 (weighted least squares, weights 1/s.e.^2: does a longer head start
     above the transition let the feedback move it further?) and, at c = 0, the slope of z*
     itself and the chi^2 of its values about their weighted mean (c = 0 severs uniformly
-    at random, so z*(0) should not depend on where the run started).  Rows: W, gamma,
-    kappa, c, z0s, slope, slope_sem, and for c = 0 chi2, dof, p."""
+    at random, so z*(0) should not depend on where the run started).  A point where some
+    runs reached the window's floor z_min before z* is censored and left out.  Rows: W,
+    gamma, kappa, c, z0s (the starts used), slope, slope_sem, and for c = 0 chi2, dof, p."""
     from scipy import stats
 
     groups = {}
@@ -359,6 +360,9 @@ def z0_scan(summary, est="crossover") -> list[dict]:
         if len(sel) < 2:
             continue
         key = est if c == 0 else f"{est}_shift"
+        # a point where some runs stopped at z_min before reaching z* is censored (the
+        # mean of the rest is biased towards z*(0)): left out of the slope
+        sel = [s for s in sel if s[f"{est}_n"] == s["n"]]
         x = [s["z0"] for s in sel]
         y = [s[key] for s in sel]
         e = [s[f"{key}_sem"] for s in sel]
@@ -406,9 +410,14 @@ def z0_markdown(summary, est="crossover") -> str:
                     cells.append("-")
                     continue
                 e, n = s[f"{est}_shift_sem"], int(s[f"{est}_shift_n"])
-                t = f"{v:+.3f} ± {e:.3f} ({n})"
+                t = f"{v:+.3f} ± {e:.3f} ({n})" if np.isfinite(e) else f"{v:+.3f} ({n})"
                 crit = student_t.ppf(0.975, n - 1) if n >= 2 else math.inf
-                cells.append(f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t)
+                t = f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t
+                if s[f"{est}_n"] < s["n"]:
+                    # runs that reached the window's floor z_min first: the mean of the
+                    # others is biased towards z*(0), so the cell is not a shift estimate
+                    t += f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs not there by z_min"
+                cells.append(t)
             lines.append(f"| {z0:g} | " + " | ".join(cells) + " |")
         lines.append("")
         for r in (r for r in scan if (r["W"], r["gamma"], r["kappa"]) == (W, g, k)):
@@ -441,7 +450,8 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
     for i, (W, g, k) in enumerate(keys):
         sel = [s for s in summary if (s["W"], s["gamma"], s["kappa"]) == (W, g, k)]
         for c in sorted({s["c"] for s in sel}):
-            cur = sorted((s for s in sel if s["c"] == c), key=lambda s: s["z0"])
+            cur = sorted((s for s in sel if s["c"] == c and s[f"{est}_n"] == s["n"]),
+                         key=lambda s: s["z0"])  # censored points left out, as in the slope
             col = plt.cm.coolwarm((c + 50) / 100)
             x = [s["z0"] + 0.004 * c / 50 for s in cur]
             for a, key in ((ax[i, 0], f"{est}_shift"), (ax[i, 1], est)):
