@@ -463,9 +463,10 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
         ttl = rf"$W = {W}$, $\gamma = {g:g}$, $\kappa = {tex_number(k)}$"
         ax[i, 0].axhline(0, color="k", lw=0.5)
         ax[i, 0].set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
-        ax[i, 0].set_title("(a) the shift against the start, " + ttl, fontsize="medium")
+        la, lb = (chr(ord("a") + (2 * i + j) % 26) for j in (0, 1))  # panel letters by row
+        ax[i, 0].set_title(f"({la}) the shift against the start, " + ttl, fontsize="medium")
         ax[i, 1].set_ylabel(r"$z^*$")
-        ax[i, 1].set_title("(b) the transition itself, " + ttl, fontsize="medium")
+        ax[i, 1].set_title(f"({lb}) the transition itself, " + ttl, fontsize="medium")
         for a in ax[i]:
             a.set_xlabel(r"start $z_0$")
             a.legend(fontsize="small")
