@@ -655,3 +655,31 @@ def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):
     assert "The shift against the start z0 (crossover), W = 8" in tables
     assert "| W | kappa | gamma | z0 | c |" in tables  # the per-point table names z0
     assert (tmp_path / "feedback_shift_z0_crossover.png").stat().st_size > 5000
+
+
+def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path):
+    """The replayed topologies give the run's own crossover from its records (the rebuilt z is
+    checked at every record), the cold relaxations a finite one; a file whose seed does not
+    make its starting network is refused."""
+    import shutil
+
+    import h5py
+
+    import feedback_shift
+    import replay_history
+
+    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    real = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
+    for r in real:
+        out = replay_history.replay(tmp_path / "feedback_runs" / r["file"], 0.0, 6.0)
+        assert out["warm"] == float(r["crossover"])
+        assert np.isfinite(out["cold"]) and out["records"] > 10
+    f = tmp_path / "feedback_runs" / real[0]["file"]
+    bad = tmp_path / "bad.h5"
+    shutil.copy(f, bad)
+    with h5py.File(bad, "r+") as h:
+        h.attrs["seed"] = int(h.attrs["seed"]) + 1
+    with pytest.raises(ValueError, match="not the run's"):
+        replay_history.replay(bad, 0.0, 6.0)
+    with pytest.raises(SystemExit):
+        replay_history.main([str(f), "--z-range", "3.5", "3.0"])

@@ -1,0 +1,111 @@
+r"""Is a severing run's memory in its topology or in its mechanics?
+
+A run relaxes every record warm, from the previous record's minimum, so the state at a record
+carries the run's mechanical history; its topology carries the history of the cuts.  This
+script rebuilds each record's network from a run file (the starting network from the run's
+seed, then every severed and pruned bond in order, checked against the recorded z) and relaxes
+it again from the *affine* state by kappa continuation, as a run's cold start is.  Same
+topology, no mechanical history: if the crossover of H_bend/H_total = 1/2 moves, the memory is
+mechanical; if it stays, it is in the network (docs/validation.md section 3t).
+
+    python validation/replay_history.py RUN.h5 [RUN.h5 ...] --z-range 3.12 3.48
+
+Prints per run the crossover from the run's own records (``warm``: it repeats
+:func:`quasistatic.transition.transition_z`) and from the cold relaxations (``cold``), both by
+:func:`quasistatic.transition.first_crossing` over the records inside ``--z-range`` (the
+window keeps the cost down: every record there is one cold relaxation, ~0.5-2 s at W = 32),
+and the largest difference of H_bend/H_total at one record.  Shear runs only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import h5py
+import numpy as np
+
+import quasistatic as qs
+from quasistatic.network import make_network
+from quasistatic.transition import first_crossing
+
+
+def topologies(path):
+    """Yield ``(row, active)`` for every row of the run file ``path``: the event's record and
+    the lattice bonds active after it (bool, one per lattice bond), rebuilt from the
+    starting network of the run's seed and the severed and pruned bonds; the first is the
+    starting network.  Also yields, first, the rebuilt starting :class:`Network` (its
+    positions the affine state).  Raises ValueError if the rebuilt start is not the file's."""
+    with h5py.File(path, "r") as h:
+        ev = h["events"][:]
+        act = h["network0/lattice_active"][:].copy()
+        pb = h["pruned_bonds"][:]
+        po = h["pruned_offsets"][:]
+        a = dict(h.attrs)
+    if str(a.get("mode", "shear")) != "shear":
+        raise ValueError(f"{path}: mode {a.get('mode')!r}; only shear runs are replayed")
+    # the same streams as quasistatic.severing.sever: the network from the first child
+    net_ss, _ = np.random.SeedSequence(int(a["seed"])).spawn(2)
+    net0 = make_network(int(a["W"]), float(a["z0"]), kappa=float(a["kappa"]), mu=float(a["mu"]),
+                        gamma=float(a["gamma"]), rng=np.random.default_rng(net_ss),
+                        z_convention=str(a.get("z_convention", "pruned")))
+    if not np.array_equal(net0.active, act):
+        raise ValueError(f"{path}: the network rebuilt from seed {a['seed']} is not the run's")
+    yield net0
+    for i, row in enumerate(ev):
+        if row["severed"] >= 0:
+            act[row["severed"]] = False
+        act[pb[po[i]:po[i + 1]]] = False
+        yield row, act.copy()
+
+
+def replay(path, z_lo, z_hi) -> dict:
+    """The crossover of one run from its own records (warm) and from cold relaxations of
+    the same topologies, over the relaxed records with ``z_lo <= z <= z_hi``."""
+    gen = topologies(path)
+    net0 = next(gen)
+    zs, warm, cold = [], [], []
+    for row, active in gen:
+        if not row["relaxed"] or not (z_lo <= row["z"] <= z_hi) or row["n_bonds"] == 0:
+            continue
+        net = net0.copy()
+        net.active = active
+        if abs(net.z - row["z"]) > 1e-9:
+            raise ValueError(f"{path}: event {row['event']}: rebuilt z {net.z} is not the "
+                             f"recorded {row['z']}")
+        m = net.model()
+        res = qs.relax(m, net.x.ravel(), kappa_continuation=net.kappa > 0)
+        es, eb = m.energy_terms(res.x)
+        tot = float(es.sum() + eb.sum())
+        zs.append(float(row["z"]))
+        warm.append(float(row["bend_fraction"]))
+        cold.append(float(eb.sum()) / tot if tot > 0 else math.nan)
+    zs, warm, cold = map(np.array, (zs, warm, cold))
+    return dict(file=str(path), records=len(zs),
+                warm=first_crossing(zs, warm, 0.5, direction=-1) if len(zs) else math.nan,
+                cold=first_crossing(zs, cold, 0.5, direction=-1) if len(zs) else math.nan,
+                max_record_diff=float(np.max(np.abs(warm - cold))) if len(zs) else math.nan)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    ap.add_argument("runs", nargs="+", help="run files (HDF5) of shear severing runs")
+    ap.add_argument("--z-range", nargs=2, type=float, default=(0.0, 6.0), metavar=("LO", "HI"),
+                    help="only the records with LO <= z <= HI are relaxed again (default all)")
+    a = ap.parse_args(argv)
+    lo, hi = a.z_range
+    if not (0 <= lo < hi <= 6):
+        ap.error(f"--z-range must satisfy 0 <= LO < HI <= 6, got {lo} {hi}")
+    for p in a.runs:
+        try:
+            h5py.File(p, "r").close()
+        except OSError as exc:
+            ap.error(f"run file {p!r} cannot be read: {exc}")
+    for p in a.runs:
+        print(json.dumps(replay(p, lo, hi)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
