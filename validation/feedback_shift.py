@@ -424,8 +424,9 @@ def z0_markdown(summary, est="crossover") -> str:
             what = "z*" if r["c"] == 0 else "Δz*"
             extra = (f"; chi^2 of z*(0) about its mean {r['chi2']:.1f} for {r['dof']} "
                      f"(p = {r['p']:.2g})" if r["c"] == 0 else "")
-            lines.append(f"* c = {r['c']:+g}: d{what}/dz0 = {r['slope']:+.3f} ± "
-                         f"{r['slope_sem']:.3f}{extra}")
+            slope = (f"d{what}/dz0 = {r['slope']:+.3f} ± {r['slope_sem']:.3f}"
+                     if np.isfinite(r["slope"]) else "no slope (fewer than two uncensored starts)")
+            lines.append(f"* c = {r['c']:+g}: {slope}{extra}")
         out.append("\n".join(lines) + "\n")
     return "\n".join(out)
 
