@@ -425,7 +425,8 @@ def z0_markdown(summary, est="crossover") -> str:
             extra = (f"; chi^2 of z*(0) about its mean {r['chi2']:.1f} for {r['dof']} "
                      f"(p = {r['p']:.2g})" if r["c"] == 0 else "")
             slope = (f"d{what}/dz0 = {r['slope']:+.3f} ± {r['slope_sem']:.3f}"
-                     if np.isfinite(r["slope"]) else "no slope (fewer than two uncensored starts)")
+                     if np.isfinite(r["slope"])
+                     else "no slope (fewer than two uncensored starts)")
             lines.append(f"* c = {r['c']:+g}: {slope}{extra}")
         out.append("\n".join(lines) + "\n")
     return "\n".join(out)
@@ -971,11 +972,12 @@ def main(argv=None) -> int:
         files += plot(summ, a.out, e) + plot_z0(summ_all, a.out, e)
     for f in files:
         print("wrote", f)
-    print(f"\n{'W':>4} {'kappa':>6} {'gamma':>5} {'c':>5} {'n':>2} {'z*(Hb/H=1/2)':>15} "
+    print(f"\n{'W':>4} {'kappa':>6} {'gamma':>5} {'z0':>4} {'c':>5} {'n':>2} {'z*(Hb/H=1/2)':>15} "
           f"{'dz* paired':>16} {'dz* unpaired':>16} {'z*(drop)':>15} {'dz*(drop)':>16}")
     for s in summ_all:
         f = lambda v, e: f"{v:+.3f}+-{e:.3f}"  # noqa: E731
-        print(f"{s['W']:>4} {s['kappa']:>6.0e} {s['gamma']:>5.2f} {s['c']:>5.0f} {s['n']:>2} "
+        print(f"{s['W']:>4} {s['kappa']:>6.0e} {s['gamma']:>5.2f} {s['z0']:>4g} {s['c']:>5.0f} "
+              f"{s['n']:>2} "
               f"{f(s['crossover'], s['crossover_sem']):>15} "
               f"{f(s['crossover_shift'], s['crossover_shift_sem']):>16} "
               f"{f(s['crossover_shift_unpaired'], s['crossover_shift_unpaired_sem']):>16} "
