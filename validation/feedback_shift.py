@@ -423,7 +423,7 @@ def z0_markdown(summary, est="crossover") -> str:
         for r in (r for r in scan if (r["W"], r["gamma"], r["kappa"]) == (W, g, k)):
             what = "z*" if r["c"] == 0 else "Δz*"
             extra = (f"; chi^2 of z*(0) about its mean {r['chi2']:.1f} for {r['dof']} "
-                     f"(p = {r['p']:.2g})" if r["c"] == 0 else "")
+                     f"(p = {r['p']:.2g})" if r["c"] == 0 and r["dof"] > 0 else "")
             slope = (f"d{what}/dz0 = {r['slope']:+.3f} ± {r['slope_sem']:.3f}"
                      if np.isfinite(r["slope"])
                      else "no slope (fewer than two uncensored starts)")
