@@ -13,7 +13,7 @@ mechanical; if it stays, it is in the network (docs/validation.md section 3t).
 Prints per run the crossover from the run's own records (``warm``: it repeats
 :func:`quasistatic.transition.transition_z`) and from the cold relaxations (``cold``), both by
 :func:`quasistatic.transition.first_crossing` over the records inside ``--z-range`` (the
-window keeps the cost down: every record there is one cold relaxation, ~0.5-2 s at W = 32),
+window keeps the cost down: every record there is one cold relaxation, ~1-2 s at W = 32),
 and the largest difference of H_bend/H_total at one record.  Shear runs only.
 """
 from __future__ import annotations
@@ -32,11 +32,11 @@ from quasistatic.transition import first_crossing
 
 
 def topologies(path):
-    """Yield ``(row, active)`` for every row of the run file ``path``: the event's record and
-    the lattice bonds active after it (bool, one per lattice bond), rebuilt from the
-    starting network of the run's seed and the severed and pruned bonds; the first is the
-    starting network.  Also yields, first, the rebuilt starting :class:`Network` (its
-    positions the affine state).  Raises ValueError if the rebuilt start is not the file's."""
+    """First the starting :class:`Network` of the run file ``path``, rebuilt from the run's
+    seed (positions: the affine state); then ``(row, active)`` for every row of the file:
+    the event's record and the lattice bonds active after it (bool, one per lattice bond),
+    from the severed and pruned bonds in order.  Raises ValueError if the rebuilt start is
+    not the file's."""
     with h5py.File(path, "r") as h:
         ev = h["events"][:]
         act = h["network0/lattice_active"][:].copy()
