@@ -479,6 +479,28 @@ def _stop_reason(p: SeverParams, r: _Runner, last: dict) -> str | None:
     return None
 
 
+def _seed_streams(seed: int):
+    """The two child seeds of a run's ``seed``: (the starting network's, the events')."""
+    return np.random.SeedSequence(seed).spawn(2)
+
+
+def initial_network(p: SeverParams) -> Network:
+    """The starting network of the run ``p`` as :func:`sever` builds it: diluted and pruned
+    from the first child of ``SeedSequence(p.seed)``, deformed to ``p.mode`` and ``p.gamma``,
+    positions affine (not relaxed): the ``network0`` of the run file.  With the file's
+    severed and pruned bonds it rebuilds the network of any record
+    (``validation/replay_history.py``)."""
+    net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu,
+                       gamma=p.gamma if p.mode == "shear" else 0.0,
+                       rng=np.random.default_rng(_seed_streams(p.seed)[0]),
+                       z_convention=p.z_convention)
+    if p.mode != "shear":
+        from .deformation import deformation_gradient
+
+        net.set_deformation(deformation_gradient(p.mode, p.gamma), affine=True)
+    return net
+
+
 def resume_params(out, given: dict | None = None) -> SeverParams:
     """The parameters of the run stored in ``out``, with ``given`` (field -> value) applied.
 
@@ -627,15 +649,8 @@ def _run(p, run_file, out, callback, progress, sig) -> SeverResult:
         resume_event = r.event
         r.restart_point()
     else:
-        ss = np.random.SeedSequence(p.seed)
-        net_ss, ev_ss = ss.spawn(2)
-        net = make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu,
-                           gamma=p.gamma if p.mode == "shear" else 0.0,
-                           rng=np.random.default_rng(net_ss), z_convention=p.z_convention)
-        if p.mode != "shear":
-            from .deformation import deformation_gradient
-
-            net.set_deformation(deformation_gradient(p.mode, p.gamma), affine=True)
+        net = initial_network(p)
+        ev_ss = _seed_streams(p.seed)[1]
         if net.n_bonds == 0:
             raise ValueError(f"z0={p.z0} leaves no bond after pruning (W={p.W}, seed={p.seed}):"
                              f" every node of a pruned network has >= 2 bonds, so z0 must be"

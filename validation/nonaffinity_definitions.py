@@ -50,20 +50,13 @@ import time
 import numpy as np
 
 import quasistatic as qs
-from quasistatic.network import Network, make_network
-from quasistatic.severing import SeverParams
+from quasistatic.network import Network
+from quasistatic.severing import SeverParams, initial_network
 from quasistatic.shear import differential_nonaffinity, linear_response
 from quasistatic.stress import observables
 from quasistatic.transition import first_crossing, peak_location, stress_drop
 
 DEFS = ("Gamma_mean", "Gamma_N", "Gamma_nomean", "Gamma_lc", "dGamma_dz", "dG_lr", "dG_lr_N")
-
-
-def initial_network(p: SeverParams) -> Network:
-    """The run's network0, built as :func:`quasistatic.sever` builds it."""
-    net_ss, _ = np.random.SeedSequence(p.seed).spawn(2)
-    return make_network(p.W, p.z0, kappa=p.kappa, mu=p.mu, gamma=p.gamma,
-                        rng=np.random.default_rng(net_ss), z_convention=p.z_convention)
 
 
 def replay(res, p: SeverParams) -> dict:

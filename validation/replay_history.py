@@ -23,40 +23,33 @@ import json
 import math
 import sys
 
-import h5py
 import numpy as np
 
 import quasistatic as qs
-from quasistatic.network import make_network
+from quasistatic.severing import initial_network, resume_params
 from quasistatic.transition import first_crossing
 
 
 def topologies(path):
     """First the starting :class:`Network` of the run file ``path``, rebuilt from the run's
-    seed (positions: the affine state); then ``(row, active)`` for every row of the file:
-    the event's record and the lattice bonds active after it (bool, one per lattice bond),
-    from the severed and pruned bonds in order.  Raises ValueError if the rebuilt start is
-    not the file's."""
-    with h5py.File(path, "r") as h:
-        ev = h["events"][:]
-        act = h["network0/lattice_active"][:].copy()
-        pb = h["pruned_bonds"][:]
-        po = h["pruned_offsets"][:]
-        a = dict(h.attrs)
-    if str(a.get("mode", "shear")) != "shear":
-        raise ValueError(f"{path}: mode {a.get('mode')!r}; only shear runs are replayed")
-    # the same streams as quasistatic.severing.sever: the network from the first child
-    net_ss, _ = np.random.SeedSequence(int(a["seed"])).spawn(2)
-    net0 = make_network(int(a["W"]), float(a["z0"]), kappa=float(a["kappa"]), mu=float(a["mu"]),
-                        gamma=float(a["gamma"]), rng=np.random.default_rng(net_ss),
-                        z_convention=str(a.get("z_convention", "pruned")))
-    if not np.array_equal(net0.active, act):
-        raise ValueError(f"{path}: the network rebuilt from seed {a['seed']} is not the run's")
+    parameters (:func:`quasistatic.severing.initial_network`; positions: the affine state);
+    then ``(row, active)`` for every row of the file: the event's record and the lattice
+    bonds active after it (bool, one per lattice bond), from the severed and pruned bonds in
+    order.  Raises ValueError if the rebuilt start is not the file's."""
+    p = resume_params(path)
+    if p.mode != "shear":
+        raise ValueError(f"{path}: mode {p.mode!r}; only shear runs are replayed")
+    run = qs.read_run(path)
+    stored = qs.load_network(path, "network0").active
+    net0 = initial_network(p)
+    if not np.array_equal(net0.active, stored):
+        raise ValueError(f"{path}: the network rebuilt from seed {p.seed} is not the run's")
     yield net0
-    for i, row in enumerate(ev):
+    act = stored.copy()
+    for row, gone in zip(run["events"], run["pruned"]):
         if row["severed"] >= 0:
             act[row["severed"]] = False
-        act[pb[po[i]:po[i + 1]]] = False
+        act[gone] = False
         yield row, act.copy()
 
 
@@ -99,9 +92,9 @@ def main(argv=None) -> int:
         ap.error(f"--z-range must satisfy 0 <= LO < HI <= 6, got {lo} {hi}")
     for p in a.runs:
         try:
-            h5py.File(p, "r").close()
-        except OSError as exc:
-            ap.error(f"run file {p!r} cannot be read: {exc}")
+            resume_params(p)  # a readable severing run, before any work
+        except ValueError as exc:
+            ap.error(f"run file: {exc}")
     for p in a.runs:
         print(json.dumps(replay(p, lo, hi)), flush=True)
     return 0
