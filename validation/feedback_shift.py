@@ -385,8 +385,6 @@ def z0_markdown(summary, est="crossover") -> str:
     """The z0 scan as markdown: per (W, gamma, kappa) run at two or more starts, a row per
     z0 with z*(0) and the shift at every c (paired, mean ± s.e. (pairs); bold as in
     :func:`shift_grid_markdown`), then the slopes of :func:`z0_scan`; "" without a scan."""
-    from scipy.stats import t as student_t
-
     scan = z0_scan(summary, est)
     if not scan:
         return ""
@@ -405,15 +403,8 @@ def z0_markdown(summary, est="crossover") -> str:
                      f"{s0[est]:.3f} ± {s0[est + '_sem']:.3f} ({int(s0[est + '_n'])})"]
             for c in cs:
                 s = by.get((z0, c))
-                v = math.nan if s is None else s[f"{est}_shift"]
-                if not np.isfinite(v):
-                    cells.append("-")
-                    continue
-                e, n = s[f"{est}_shift_sem"], int(s[f"{est}_shift_n"])
-                t = f"{v:+.3f} ± {e:.3f} ({n})" if np.isfinite(e) else f"{v:+.3f} ({n})"
-                crit = student_t.ppf(0.975, n - 1) if n >= 2 else math.inf
-                t = f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t
-                if s[f"{est}_n"] < s["n"]:
+                t = _shift_cell(s, est)
+                if t != "-" and s[f"{est}_n"] < s["n"]:
                     # runs that reached the window's floor z_min first: the mean of the
                     # others is biased towards z*(0), so the cell is not a shift estimate
                     t += f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs not there by z_min"
@@ -480,14 +471,27 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
     return [path]
 
 
+def _shift_cell(s, est) -> str:
+    """One point's paired shift as a table cell: "mean ± s.e. (pairs)", bold when a two-sided
+    t test at the 5 % level on its pairs (n - 1 degrees of freedom) resolves it from zero;
+    "-" without a shift (``s`` None or NaN)."""
+    from scipy.stats import t as student_t
+
+    v = math.nan if s is None else s[f"{est}_shift"]
+    if not np.isfinite(v):
+        return "-"
+    e, n = s[f"{est}_shift_sem"], int(s[f"{est}_shift_n"])
+    t = f"{v:+.3f} ± {e:.3f} ({n})" if np.isfinite(e) else f"{v:+.3f} ({n})"
+    crit = student_t.ppf(0.975, n - 1) if n >= 2 else math.inf
+    return f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t
+
+
 def shift_grid_markdown(summary, est="crossover") -> str:
     """The shifts Delta z* (paired, mean ± s.e. and the number of pairs) as one table per W
     and estimator: a row per (kappa, gamma), a column per c != 0 (docs/validation.md
     section 5); bold: a shift resolved from zero by a two-sided t test at the 5 % level on
     its pairs (n - 1 degrees of freedom: 3.18 s.e. for four pairs, 2.26 for ten); "-"
     where a point has none."""
-    from scipy.stats import t as student_t
-
     S = {(s["W"], s["kappa"], s["gamma"], s["c"]): s for s in summary if s["c"] != 0}
     out = []
     for W in sorted({k[0] for k in S}):
@@ -497,18 +501,7 @@ def shift_grid_markdown(summary, est="crossover") -> str:
                  "| kappa | gamma | " + " | ".join(f"c = {c:+g}" for c in cs) + " |",
                  "| --- | --- | " + " | ".join("---" for _ in cs) + " |"]
         for kappa, gamma in rows:
-            cells = []
-            for c in cs:
-                s = S.get((W, kappa, gamma, c))
-                v = math.nan if s is None else s[f"{est}_shift"]
-                e = math.nan if s is None else s[f"{est}_shift_sem"]
-                if not np.isfinite(v):
-                    cells.append("-")
-                    continue
-                n = int(s[f"{est}_shift_n"])
-                t = f"{v:+.3f} ± {e:.3f} ({n})"
-                crit = student_t.ppf(0.975, n - 1) if n >= 2 else math.inf
-                cells.append(f"**{t}**" if np.isfinite(e) and abs(v) >= crit * e > 0 else t)
+            cells = [_shift_cell(S.get((W, kappa, gamma, c)), est) for c in cs]
             lines.append(f"| {kappa:g} | {gamma:g} | " + " | ".join(cells) + " |")
         out.append("\n".join(lines) + "\n")
     return "\n".join(out)
@@ -901,9 +894,8 @@ def main(argv=None) -> int:
     for g in a.gamma or []:
         if not 0 < g <= 1:
             ap.error(f"--gamma must lie in (0, 1], got {g}")
+    zmin = max(window(g)[1] for g in (a.gamma or GAMMAS))  # every window's floor below z0
     for z0 in a.z0 or []:
-        # the floor of every strain's window must lie below the start
-        zmin = max(window(g)[1] for g in (a.gamma or GAMMAS))
         if not (math.isfinite(z0) and zmin < z0 <= 6):
             ap.error(f"--z0 must lie in ({zmin:g}, 6] (above the runs' floor z_min), "
                      f"got {z0}")
