@@ -657,6 +657,37 @@ def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):
     assert (tmp_path / "feedback_shift_z0_crossover.png").stat().st_size > 5000
 
 
+def test_feedback_shift_z_min_own_block_and_the_lower_floor_wins(tmp_path):
+    """A floor other than the window's runs in a block directory of its own; a run found in
+    two blocks is reduced from the one with the lower floor, which is the same run carried
+    further (its events up to the higher floor's stop are those of the other, bit for bit);
+    a floor at or above a start is refused before any work."""
+    import feedback_shift
+    from quasistatic.io import read_run
+
+    for bad in (["--z-min", "-1"], ["--z-min", "4.4", "--z0", "4.4"]):
+        with pytest.raises(SystemExit, match="2"):
+            feedback_shift.main(["--smoke", *bad, "--out", str(tmp_path)])
+    assert not (tmp_path / "feedback_runs").exists()
+    assert feedback_shift.main(["--smoke", "--z-min", "3.6", "--out", str(tmp_path),
+                                "--workers", "1"]) == 0
+    high = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
+    assert {r["z_min"] for r in high} == {"3.6"} and len(high) == 4
+    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    low = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
+    assert {r["z_min"] for r in low} == {"3.0"} and len(low) == 4
+    dirs = sorted(d.name for d in (tmp_path / "feedback_runs").iterdir())
+    assert len(dirs) == 2 and dirs[1].endswith("_zmin=3.6"), dirs
+    runs = tmp_path / "feedback_runs"
+    for h in high:
+        lo = next(r for r in low if (r["c"], r["seed"]) == (h["c"], h["seed"]))
+        assert float(lo["z_end"]) < float(h["z_end"]) <= 3.6
+        eh = read_run(runs / h["file"])["events"]
+        el = read_run(runs / lo["file"])["events"]
+        for col in ("z", "t", "sigma_xy"):
+            np.testing.assert_array_equal(eh[col], el[col][: len(eh)])
+
+
 def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path):
     """The replayed topologies give the run's own crossover from its records (the rebuilt z is
     checked at every record), the cold relaxations a finite one; a file whose seed does not

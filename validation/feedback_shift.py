@@ -47,6 +47,8 @@ never repeated, raising ``--seeds``/``--scale`` adds realizations, a killed call
                                         # realizations 1, 2 only (0 kept elsewhere)
     python validation/feedback_shift.py --W 32 --gamma 0.2 --kappa 1e-5 --c -50 50 \
         --z0 3.8 3.9 4.2 4.6 --seeds 6 --out validation/out_z0   # the shift against the start
+    python validation/feedback_shift.py --W 32 --gamma 0.2 --kappa 1e-5 --c -50 \
+        --z0 4.6 --z-min 2.2 --seeds 6 --out validation/out_z0   # a lower floor: own block
     python validation/feedback_shift.py --reduce-only    # tables and figures from the runs
     python validation/feedback_shift.py --plot-csv docs/figures/feedback_shift_summary.csv
     python validation/feedback_shift.py --smoke          # seconds (W = 8), for the tests
@@ -111,8 +113,12 @@ def block_spec(W, gamma, kappa, cs, n_seeds, *, z0=None, z_min=None, sigma_min=N
 def block_dir(runs, spec) -> str:
     g = spec["grid"]
     cs = ",".join(f"{c:g}" for c in g["c"])
+    # a floor other than the window's gets its own directory (the window's keeps the name
+    # it always had, so that committed run directories stay valid)
+    zmin = spec["options"]["z_min"]
+    tail = "" if zmin == window(g["gamma"])[1] else f"_zmin={zmin:g}"
     return os.path.join(runs, f"W={g['W']}_gamma={g['gamma']:g}_kappa={g['kappa']:g}_"
-                              f"z0={g['z0']:g}_c={cs}")
+                              f"z0={g['z0']:g}_c={cs}{tail}")
 
 
 def _children_cpu() -> float:
@@ -186,8 +192,9 @@ def run_blocks(specs, runs, *, workers=None, dask=False, scheduler=None, out=Non
 def finished_runs(runs, W=None):
     """``(run, path)`` of every finished run in the block directories under ``runs`` (of
     size ``W`` only, if given); a run in two blocks (the same (W, z0, gamma, kappa, c,
-    seed)) is given once."""
-    seen = set()
+    seed)) is given once: the one with the lowest floor z_min (a run with a lower floor
+    is the same run carried further, since the floor only stops it)."""
+    best = {}
     for d in sorted(glob.glob(os.path.join(runs, "W=*" if W is None else f"W={W}_*"))):
         if not os.path.exists(os.path.join(d, "sweep.json")):
             continue
@@ -197,10 +204,11 @@ def finished_runs(runs, W=None):
             path = os.path.join(d, run.name)
             p = run.params
             key = (p["W"], p["z0"], p["gamma"], p["kappa"], p["c"], run.seed)
-            if key in seen or run_status(path) != "finished":
+            if run_status(path) != "finished":
                 continue
-            seen.add(key)
-            yield run, path
+            if key not in best or p["z_min"] < best[key][0].params["z_min"]:
+                best[key] = (run, path)
+    yield from best.values()
 
 
 def collect(runs) -> list[dict]:
@@ -847,7 +855,7 @@ def plan(a) -> list[dict]:
             for g in gammas:
                 n = a.seeds if a.seeds else max(1, int(round(SEEDS.get(g, 3) * a.scale)))
                 for z0 in a.z0 or [None]:
-                    specs.append(block_spec(W, g, k, cs, n, z0=z0))
+                    specs.append(block_spec(W, g, k, cs, n, z0=z0, z_min=a.z_min))
     return specs
 
 
@@ -865,6 +873,11 @@ def main(argv=None) -> int:
                          "window, " + ", ".join(f"{WINDOW[g][0]:g} at {g:g}" for g in GAMMAS)
                          + "); a scan separates the shift's dependence on strain from that "
                          "on the head start above z*")
+    ap.add_argument("--z-min", type=float, default=None, metavar="Z",
+                    help="the runs' floor: stop at z <= Z (default: the strain's window, "
+                         + ", ".join(f"{WINDOW[g][1]:g} at {g:g}" for g in GAMMAS)
+                         + "); lower it when runs reach the floor before their transition "
+                           "(their own block directory)")
     ap.add_argument("--seeds", type=int, help="realizations per point (overrides --scale)")
     ap.add_argument("--first-seed", type=int, default=0, metavar="R",
                     help="run realizations R, R+1, ... only (0-based; the earlier ones are "
@@ -894,11 +907,20 @@ def main(argv=None) -> int:
     for g in a.gamma or []:
         if not 0 < g <= 1:
             ap.error(f"--gamma must lie in (0, 1], got {g}")
-    zmin = max(window(g)[1] for g in (a.gamma or GAMMAS))  # every window's floor below z0
+    if a.z_min is not None and not (math.isfinite(a.z_min) and 0 <= a.z_min):
+        ap.error(f"--z-min must lie in [0, z0) (below every start), got {a.z_min}")
+    # every floor below every start
+    zmin = (a.z_min if a.z_min is not None
+            else max(window(g)[1] for g in (a.gamma or GAMMAS)))
     for z0 in a.z0 or []:
         if not (math.isfinite(z0) and zmin < z0 <= 6):
             ap.error(f"--z0 must lie in ({zmin:g}, 6] (above the runs' floor z_min), "
                      f"got {z0}")
+    if a.z_min is not None and not a.z0:
+        low = min(window(g)[0] for g in (a.gamma or GAMMAS))
+        if not a.z_min < low:
+            ap.error(f"--z-min must lie in [0, z0) (below every start; the lowest window "
+                     f"start is {low:g}), got {a.z_min}")
     os.makedirs(a.out, exist_ok=True)
     if a.plot_csv:
         summ = read_summary_csv(a.plot_csv)
@@ -908,7 +930,8 @@ def main(argv=None) -> int:
         return 0
     runs = a.runs or os.path.join(a.out, "feedback_runs")
     if a.smoke:
-        specs = [block_spec(8, 0.2, 1e-4, [0.0, 50.0], 2, z0=z0, z_min=3.0, sigma_min=0.0)
+        specs = [block_spec(8, 0.2, 1e-4, [0.0, 50.0], 2, z0=z0,
+                            z_min=3.0 if a.z_min is None else a.z_min, sigma_min=0.0)
                  for z0 in a.z0 or [4.4]]
     else:
         specs = plan(a)
