@@ -319,6 +319,7 @@ def cmd_shear(args) -> int:
     gammas = strain_schedule(args.gamma_min, args.gamma_max, args.steps_per_decade)
     check_output_path(args.out, "out")
     _check_figs(args)
+    args.attrs = _parse_attrs(args.attr)
     # one writer per file, for the whole protocol (shareable: shear()/deform() take it again)
     with WriterLock(args.out, "out", shareable=True):
         try:
@@ -336,6 +337,30 @@ def cmd_shear(args) -> int:
             return 128 + exc.signum
 
 
+def _parse_attrs(items) -> dict | None:
+    """``--attr KEY=VALUE`` pairs as the ``attrs`` dict of shear()/deform(): a VALUE that
+    reads as an int, a float or true/false is stored as one, anything else as text."""
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"attr must be KEY=VALUE with a non-empty KEY, got {item!r}")
+        if val.lower() in ("true", "false"):
+            out[key] = val.lower() == "true"
+            continue
+        for conv in (int, float):
+            try:
+                out[key] = conv(val)
+                break
+            except ValueError:
+                pass
+        else:
+            out[key] = val
+    return out
+
+
 def _shear_locked(args, gammas) -> int:
     from .shear import shear
 
@@ -345,7 +370,8 @@ def _shear_locked(args, gammas) -> int:
         return _deform_locked(args, net, gammas)
     res = shear(net, gammas, refine=not args.no_refine, ftol=args.ftol, method=args.method,
                 preconditioner=args.preconditioner, out=args.out,
-                progress=False if args.quiet else None, resume=args.resume)
+                progress=False if args.quiet else None, resume=args.resume,
+                attrs=args.attrs)
     print(f"{'gamma':>10} {'sigma_xy':>11} {'K':>11} {'Hb/Ht':>7} {'dGamma':>10}")
     for r in res.records:
         print(f"{r['gamma']:10.4g} {r['sigma_xy']:11.4e} {r['K']:11.4e} "
@@ -368,7 +394,7 @@ def _deform_locked(args, net, strains) -> int:
         check_strain(args.mode, e, "gamma_min/gamma_max")
     res = deform(net, args.mode, strains, refine=not args.no_refine, ftol=args.ftol,
                  method=args.method, preconditioner=args.preconditioner, out=args.out,
-                 resume=args.resume)
+                 resume=args.resume, attrs=args.attrs)
     M = MODULUS_NAME[args.mode]
     print(f"mode {args.mode}:")
     print(f"{'strain':>10} {'sigma_mode':>11} {M:>11} {'nu':>7} {'F_yy':>9} {'Hb/Ht':>7} "
@@ -633,6 +659,9 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--resume", action="store_true",
                     help="continue the stopped protocol in --out after its last step (the "
                          "same network and options as the first call, checked)")
+    sh.add_argument("--attr", action="append", metavar="KEY=VALUE",
+                    help="an extra root attribute of --out (repeatable; int, float, "
+                         "true/false or text), e.g. --attr sample=A3 --attr T=298.15")
     sh.add_argument("--figs", default=None, help="figure directory (default <out>_figs)")
     sh.add_argument("--no-plot", action="store_true", help="do not write figures")
     sh.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -56,6 +56,26 @@ def test_shear_cli(tmp_path):
     assert (tmp_path / "s_figs" / "shear.png").exists()
 
 
+def test_shear_cli_attrs_are_written_typed_and_checked_first(tmp_path):
+    import h5py
+
+    out = tmp_path / "a.h5"
+    r = cli("shear", "--W", "8", "--z", "3.8", "--kappa", "1e-4", "--gamma-min", "0.1",
+            "--gamma-max", "0.2", "--steps-per-decade", "3", "--no-plot", "-o", str(out),
+            "--attr", "sample=A3", "--attr", "T=298.15", "--attr", "rep=2",
+            "--attr", "pilot=true")
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out, "r") as f:
+        a = f.attrs
+        assert a["sample"] == "A3" and a["T"] == 298.15 and a["rep"] == 2 and a["pilot"]
+    for bad, msg in ((["--attr", "noequals"], "attr must be KEY=VALUE"),
+                     (["--attr", "status=x"], "'status' is written by the protocol itself")):
+        o = tmp_path / "bad.h5"
+        r = cli("shear", "--W", "8", "--z", "3.8", "--no-plot", "-o", str(o), *bad)
+        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
+        assert not o.exists()
+
+
 @pytest.mark.parametrize("args,name", [
     (["relax", "--W", "5"], "W must be"), (["relax", "--z", "7"], "z must"),
     (["relax", "--kappa", "-1"], "kappa must"), (["relax", "--gamma", "nan"], "gamma must"),

@@ -201,6 +201,38 @@ def test_pruning_is_idempotent_and_removes_what_raw_dilution_leaves():
     assert r1.dangling > 0 and np.array_equal(a1, a2) and r2.total == 0
 
 
+@pytest.mark.parametrize("with_triplets", [True, False])
+def test_pruning_one_cut_at_a_time_equals_pruning_once(with_triplets):
+    """Cutting the bonds of a removal order one at a time, pruning after each cut and skipping
+    bonds already pruned (what a severing run does), leaves the network that removing the
+    whole prefix and pruning once leaves (what make_network does), at every prefix.  So at
+    c = 0 a run's network at a given z is drawn from the one-shot dilution's ensemble,
+    whatever connectivity the run started from (docs/validation.md, section 3t)."""
+    lat = qs.triangular_lattice(16)
+    N, B, I = lat.n_nodes, lat.bonds, lat.images
+    trips = lat.triplets()[0] if with_triplets else None
+    rng = np.random.default_rng(5)
+    base = np.ones(lat.n_bonds, dtype=bool)
+    base[cut_fibers(lat, rng)] = False
+    order = rng.permutation(np.flatnonzero(base))
+    inc = prune(N, B, I, base, trips)[0]
+    checked = pruned = 0
+    for k, b in enumerate(order, 1):
+        if inc[b]:
+            inc[b] = False
+            after = prune(N, B, I, inc, trips)[0]
+            pruned += int(inc.sum() - after.sum())
+            inc = after
+        if k % 10 == 0:
+            once = base.copy()
+            once[order[:k]] = False
+            assert np.array_equal(prune(N, B, I, once, trips)[0], inc), k
+            checked += 1
+        if not inc.any():
+            break
+    assert checked > 40 and pruned > 100  # the check ran through the pruning regime
+
+
 def test_unstrainable_cluster_is_removed():
     """A horizontal ring (winds in x only) is not strained by shear: pruned."""
     lat = qs.triangular_lattice(6)
