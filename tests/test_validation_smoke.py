@@ -637,7 +637,14 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     md = fs.z0_markdown(summ)
     assert "| 4.6 | 3.490 ± 0.020 (6) | **-0.400 ± 0.010 (6)** | **+0.250 ± 0.010 (6)** |" in md
     assert "c = +50: dΔz*/dz0 = +0.250 ± " in md
-    assert "| 5 | - | -0.200 (1); 5 of 6 runs not there by z_min | - |" in md
+    assert "| 5 | - | -0.200 (1); 5 of 6 runs stopped before it (z_min or collapse) | - |" in md
+    # consecutive starts: the synthetic line's slope on each, its error the two s.e. added
+    # in quadrature over the step
+    loc = scan[50.0]["local"]
+    assert [a for a, _, _ in loc] == [(3.8, 3.9), (3.9, 4.2), (4.2, 4.6)]
+    assert all(b == pytest.approx(0.25, abs=1e-9) for _, b, _ in loc)
+    assert loc[1][2] == pytest.approx(np.hypot(0.01, 0.01) / 0.3)
+    assert "between consecutive starts +0.25 ± 0.14 (3.8-3.9), +0.25 ± 0.05 (3.9-4.2)" in md
     assert fs.z0_markdown(main) == "" and fs.z0_scan(main) == []
 
 

@@ -355,8 +355,10 @@ def z0_scan(summary, est="crossover") -> list[dict]:
     above the transition let the feedback move it further?) and, at c = 0, the slope of z*
     itself and the chi^2 of its values about their weighted mean (c = 0 severs uniformly
     at random, so z*(0) should not depend on where the run started).  A point where some
-    runs reached the window's floor z_min before z* is censored and left out.  Rows: W,
-    gamma, kappa, c, z0s (the starts used), slope, slope_sem, and for c = 0 chi2, dof, p."""
+    runs stopped before z* (at the floor z_min, or with nothing left spanning the box while
+    still stretching dominated) is censored and left out.  Rows: W,
+    gamma, kappa, c, z0s (the starts used), slope, slope_sem, local (per pair of consecutive
+    starts: ((z0_a, z0_b), slope, bound on its s.e.)), and for c = 0 chi2, dof, p."""
     from scipy import stats
 
     groups = {}
@@ -368,14 +370,21 @@ def z0_scan(summary, est="crossover") -> list[dict]:
         if len(sel) < 2:
             continue
         key = est if c == 0 else f"{est}_shift"
-        # a point where some runs stopped at z_min before reaching z* is censored (the
-        # mean of the rest is biased towards z*(0)): left out of the slope
+        # a point where some runs stopped before reaching z* is censored (the mean of the
+        # rest is biased towards z*(0)): left out of the slope
         sel = [s for s in sel if s[f"{est}_n"] == s["n"]]
         x = [s["z0"] for s in sel]
         y = [s[key] for s in sel]
         e = [s[f"{key}_sem"] for s in sel]
         b, be = _wls_slope(x, y, e)
-        row = dict(estimator=est, W=W, gamma=g, kappa=k, c=c, z0s=x, slope=b, slope_sem=be)
+        # between consecutive starts, so that a growth that levels off shows; the error
+        # adds the two s.e. in quadrature, an upper bound: a realization's runs from two
+        # starts share its fiber cuts and the first removals, which correlates them
+        # positively
+        local = [((x[i], x[i + 1]), (y[i + 1] - y[i]) / (x[i + 1] - x[i]),
+                  math.hypot(e[i], e[i + 1]) / (x[i + 1] - x[i])) for i in range(len(x) - 1)]
+        row = dict(estimator=est, W=W, gamma=g, kappa=k, c=c, z0s=x, slope=b, slope_sem=be,
+                   local=local)
         if c == 0:
             yy, ee = np.array(y, float), np.array(e, float)
             ok = np.isfinite(yy) & np.isfinite(ee) & (ee > 0)
@@ -413,9 +422,10 @@ def z0_markdown(summary, est="crossover") -> str:
                 s = by.get((z0, c))
                 t = _shift_cell(s, est)
                 if t != "-" and s[f"{est}_n"] < s["n"]:
-                    # runs that reached the window's floor z_min first: the mean of the
-                    # others is biased towards z*(0), so the cell is not a shift estimate
-                    t += f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs not there by z_min"
+                    # runs that stopped first (floor or collapse): the mean of the others
+                    # is biased towards z*(0), so the cell is not a shift estimate
+                    t += (f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs stopped before it "
+                          f"(z_min or collapse)")
                 cells.append(t)
             lines.append(f"| {z0:g} | " + " | ".join(cells) + " |")
         lines.append("")
@@ -426,6 +436,10 @@ def z0_markdown(summary, est="crossover") -> str:
             slope = (f"d{what}/dz0 = {r['slope']:+.3f} ± {r['slope_sem']:.3f}"
                      if np.isfinite(r["slope"])
                      else "no slope (fewer than two uncensored starts)")
+            steps = ", ".join(f"{b:+.2f} ± {be:.2f} ({a0:g}-{a1:g})"
+                              for (a0, a1), b, be in r["local"])
+            if len(r["local"]) > 1:
+                slope += f"; between consecutive starts {steps}"
             lines.append(f"* c = {r['c']:+g}: {slope}{extra}")
         out.append("\n".join(lines) + "\n")
     return "\n".join(out)
