@@ -349,6 +349,13 @@ def _wls_slope(x, y, e):
     return float(np.sum(w * (x[ok] - xm) * y[ok]) / sxx), float(1.0 / math.sqrt(sxx))
 
 
+def start_z(W, z0) -> float:
+    """The connectivity a run from nominal ``z0`` starts at: ``z0`` (make_network stops at
+    or one removal below it), but at most ``6 - 6/W``, the lattice with one bond cut on each
+    of its 3W fibers, which is where a start of 6 begins."""
+    return min(float(z0), 6.0 - 6.0 / W)
+
+
 def z0_scan(summary, est="crossover") -> list[dict]:
     """For every (W, gamma, kappa, c) run at two or more starts z0: the slope of the shift
     Delta z* against z0 (weighted least squares, weights 1/s.e.^2: does a longer head start
@@ -357,8 +364,9 @@ def z0_scan(summary, est="crossover") -> list[dict]:
     at random, so z*(0) should not depend on where the run started).  A point where some
     runs stopped before z* (at the floor z_min, or with nothing left spanning the box while
     still stretching dominated) is censored and left out.  Rows: W,
-    gamma, kappa, c, z0s (the starts used), slope, slope_sem, local (per pair of consecutive
-    starts: ((z0_a, z0_b), slope, bound on its s.e.)), and for c = 0 chi2, dof, p."""
+    gamma, kappa, c, z0s (the starts used, as :func:`start_z`), slope, slope_sem, local
+    (per pair of consecutive starts: ((z0_a, z0_b), slope, bound on its s.e.)), and for
+    c = 0 chi2, dof, p."""
     from scipy import stats
 
     groups = {}
@@ -373,7 +381,7 @@ def z0_scan(summary, est="crossover") -> list[dict]:
         # a point where some runs stopped before reaching z* is censored (the mean of the
         # rest is biased towards z*(0)): left out of the slope
         sel = [s for s in sel if s[f"{est}_n"] == s["n"]]
-        x = [s["z0"] for s in sel]
+        x = [start_z(W, s["z0"]) for s in sel]
         y = [s[key] for s in sel]
         e = [s[f"{key}_sem"] for s in sel]
         b, be = _wls_slope(x, y, e)
@@ -427,7 +435,9 @@ def z0_markdown(summary, est="crossover") -> str:
                     t += (f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs stopped before it "
                           f"(z_min or collapse)")
                 cells.append(t)
-            lines.append(f"| {z0:g} | " + " | ".join(cells) + " |")
+            x0 = start_z(W, z0)
+            label = f"{z0:g}" if x0 == z0 else f"{z0:g} (starts at {x0:.3f})"
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
         for r in (r for r in scan if (r["W"], r["gamma"], r["kappa"]) == (W, g, k)):
             what = "z*" if r["c"] == 0 else "Δz*"
@@ -436,7 +446,7 @@ def z0_markdown(summary, est="crossover") -> str:
             slope = (f"d{what}/dz0 = {r['slope']:+.3f} ± {r['slope_sem']:.3f}"
                      if np.isfinite(r["slope"])
                      else "no slope (fewer than two uncensored starts)")
-            steps = ", ".join(f"{b:+.2f} ± {be:.2f} ({a0:g}-{a1:g})"
+            steps = ", ".join(f"{b:+.2f} ± {be:.2f} ({a0:.3g}-{a1:.3g})"
                               for (a0, a1), b, be in r["local"])
             if len(r["local"]) > 1:
                 slope += f"; between consecutive starts {steps}"
@@ -468,7 +478,7 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
             cur = sorted((s for s in sel if s["c"] == c and s[f"{est}_n"] == s["n"]),
                          key=lambda s: s["z0"])  # censored points left out, as in the slope
             col = plt.cm.coolwarm((c + 50) / 100)
-            x = [s["z0"] + 0.004 * c / 50 for s in cur]
+            x = [start_z(W, s["z0"]) + 0.004 * c / 50 for s in cur]
             for a, key in ((ax[i, 0], f"{est}_shift"), (ax[i, 1], est)):
                 if a is ax[i, 0] and c == 0:
                     continue
