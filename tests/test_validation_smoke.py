@@ -637,7 +637,7 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     md = fs.z0_markdown(summ)
     assert "| 4.6 | 3.490 ± 0.020 (6) | **-0.400 ± 0.010 (6)** | **+0.250 ± 0.010 (6)** |" in md
     assert "c = +50: dΔz*/dz0 = +0.250 ± " in md
-    assert "| 5 | - | -0.200 (1); 5 of 6 runs stopped before it (z_min or collapse) | - |" in md
+    assert "| 5 | - | -0.200 (1); 5 of 6 runs stopped before it | - |" in md
     # consecutive starts: the synthetic line's slope on each, its error the two s.e. added
     # in quadrature over the step
     loc = scan[50.0]["local"]
@@ -645,15 +645,20 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     assert all(b == pytest.approx(0.25, abs=1e-9) for _, b, _ in loc)
     assert loc[1][2] == pytest.approx(np.hypot(0.01, 0.01) / 0.3)
     assert "between consecutive starts +0.25 ± 0.14 (3.8-3.9), +0.25 ± 0.05 (3.9-4.2)" in md
-    # a start of 6 begins at 6 - 6/W = 5.8125 (the lattice with its fiber cuts only): the
-    # slopes are taken against that, so a point on the line there keeps them exact
-    assert fs.start_z(32, 6.0) == 5.8125 and fs.start_z(32, 4.6) == 4.6
-    top = [pt(6.0, 0.0, 3.50, 0.02, 0.0, 0.0),
-           pt(6.0, 50.0, 3.50 + 0.05 + 0.25 * 2.0125, 0.02, 0.05 + 0.25 * 2.0125, 0.01)]
+    # a start of 6 begins where the lattice with its fiber cuts only is (what make_network
+    # builds for z0 = 6): the slopes are taken against that, so a point on the line there
+    # keeps them exact
+    from quasistatic.network import make_network
+
+    top_z = make_network(32, 6.0, kappa=1e-5, seed=3).z
+    assert fs.start_z(32, 6.0) == pytest.approx(top_z, abs=1e-12) and top_z < 6
+    assert fs.start_z(32, 4.6) == 4.6
+    d = 0.05 + 0.25 * (top_z - 3.8)
+    top = [pt(6.0, 0.0, 3.50, 0.02, 0.0, 0.0), pt(6.0, 50.0, 3.50 + d, 0.02, d, 0.01)]
     scan6 = {r["c"]: r for r in fs.z0_scan(summ + top)}
     assert scan6[50.0]["slope"] == pytest.approx(0.25, abs=1e-12)
-    assert scan6[50.0]["z0s"][-1] == 5.8125
-    assert "| 6 (starts at 5.812) |" in fs.z0_markdown(summ + top)
+    assert scan6[50.0]["z0s"][-1] == pytest.approx(top_z, abs=1e-12)
+    assert f"| 6 (starts at {top_z:.3f}) |" in fs.z0_markdown(summ + top)
     assert fs.z0_markdown(main) == "" and fs.z0_scan(main) == []
 
 

@@ -72,6 +72,7 @@ import time
 import numpy as np
 
 from quasistatic.io import read_run
+from quasistatic.lattice import triangular_lattice
 from quasistatic.sweep import SweepInterrupted, load_sweep, run_status, run_sweep
 from quasistatic.transition import mean_sem, transition_z
 
@@ -351,9 +352,11 @@ def _wls_slope(x, y, e):
 
 def start_z(W, z0) -> float:
     """The connectivity a run from nominal ``z0`` starts at: ``z0`` (make_network stops at
-    or one removal below it), but at most ``6 - 6/W``, the lattice with one bond cut on each
-    of its 3W fibers, which is where a start of 6 begins."""
-    return min(float(z0), 6.0 - 6.0 / W)
+    it or just below, at the first removal that reaches it), but at most that of the
+    lattice with one bond cut on each of its fibers, where a start of 6 begins
+    (``6 - 2 n_fibers / W^2``; 2W fibers on the periodic W x W lattice: 5.875 at W = 32)."""
+    lat = triangular_lattice(W)
+    return min(float(z0), 2.0 * (lat.n_bonds - lat.n_fibers) / lat.n_nodes)
 
 
 def z0_scan(summary, est="crossover") -> list[dict]:
@@ -362,8 +365,8 @@ def z0_scan(summary, est="crossover") -> list[dict]:
     above the transition let the feedback move it further?) and, at c = 0, the slope of z*
     itself and the chi^2 of its values about their weighted mean (c = 0 severs uniformly
     at random, so z*(0) should not depend on where the run started).  A point where some
-    runs stopped before z* (at the floor z_min, or with nothing left spanning the box while
-    still stretching dominated) is censored and left out.  Rows: W,
+    runs stopped before z* (at the floor z_min, with nothing left spanning the box while still
+    stretching dominated, or at the early stop sigma_min) is censored and left out.  Rows: W,
     gamma, kappa, c, z0s (the starts used, as :func:`start_z`), slope, slope_sem, local
     (per pair of consecutive starts: ((z0_a, z0_b), slope, bound on its s.e.)), and for
     c = 0 chi2, dof, p."""
@@ -430,10 +433,9 @@ def z0_markdown(summary, est="crossover") -> str:
                 s = by.get((z0, c))
                 t = _shift_cell(s, est)
                 if t != "-" and s[f"{est}_n"] < s["n"]:
-                    # runs that stopped first (floor or collapse): the mean of the others
-                    # is biased towards z*(0), so the cell is not a shift estimate
-                    t += (f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs stopped before it "
-                          f"(z_min or collapse)")
+                    # runs that stopped first (floor, collapse, early stop): the mean of the
+                    # others is biased towards z*(0), so the cell is not a shift estimate
+                    t += f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs stopped before it"
                 cells.append(t)
             x0 = start_z(W, z0)
             label = f"{z0:g}" if x0 == z0 else f"{z0:g} (starts at {x0:.3f})"
