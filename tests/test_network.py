@@ -205,9 +205,9 @@ def test_pruning_is_idempotent_and_removes_what_raw_dilution_leaves():
 def test_pruning_one_cut_at_a_time_equals_pruning_once(with_triplets):
     """Cutting the bonds of a removal order one at a time, pruning after each cut and skipping
     bonds already pruned (what a severing run does), leaves the network that removing the
-    whole prefix and pruning once leaves (what make_network does), at every prefix.  So at
-    c = 0 a run's network at a given z is drawn from the one-shot dilution's ensemble,
-    whatever connectivity the run started from (docs/validation.md, section 3t)."""
+    whole prefix and pruning once leaves (what make_network does), at every tenth prefix.
+    So at c = 0 a run's network at a given z is drawn from the one-shot dilution's
+    ensemble, whatever connectivity the run started from (docs/validation.md, 3t)."""
     lat = qs.triangular_lattice(16)
     N, B, I = lat.n_nodes, lat.bonds, lat.images
     trips = lat.triplets()[0] if with_triplets else None
