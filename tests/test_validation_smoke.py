@@ -13,6 +13,17 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "validation"))
 
 
+@pytest.fixture(scope="module")
+def feedback_smoke(tmp_path_factory):
+    """One `feedback_shift.py --smoke` output directory, made once for the tests that only
+    read it or copy it (test_feedback_shift_smoke makes and checks its own)."""
+    import feedback_shift
+
+    out = tmp_path_factory.mktemp("feedback_smoke")
+    assert feedback_shift.main(["--smoke", "--out", str(out), "--workers", "1"]) == 0
+    return out
+
+
 def test_phase_boundary_smoke(tmp_path):
     import phase_boundary
 
@@ -678,38 +689,41 @@ def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):
     assert (tmp_path / "feedback_shift_z0_crossover.png").stat().st_size > 5000
 
 
-def test_feedback_shift_z_min_own_block_and_the_lower_floor_wins(tmp_path):
+def test_feedback_shift_z_min_own_block_and_the_lower_floor_wins(tmp_path, feedback_smoke):
     """A floor other than the window's runs in a block directory of its own; a run found in
     two blocks is reduced from the one with the lower floor, which is the same run carried
     further (its events up to the higher floor's stop are those of the other, bit for bit);
     a floor at or above a start is refused before any work."""
+    import shutil
+
     import feedback_shift
     from quasistatic.io import read_run
 
     for bad in (["--z-min", "-1"], ["--z-min", "4.4", "--z0", "4.4"]):
         with pytest.raises(SystemExit, match="2"):
-            feedback_shift.main(["--smoke", *bad, "--out", str(tmp_path)])
-    assert not (tmp_path / "feedback_runs").exists()
-    assert feedback_shift.main(["--smoke", "--z-min", "3.6", "--out", str(tmp_path),
+            feedback_shift.main(["--smoke", *bad, "--out", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad" / "feedback_runs").exists()
+    out = tmp_path / "out"
+    shutil.copytree(feedback_smoke, out)  # the smoke's runs with its floor z_min = 3.0
+    assert feedback_shift.main(["--smoke", "--z-min", "3.6", "--out", str(out),
                                 "--workers", "1"]) == 0
-    high = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
-    assert {r["z_min"] for r in high} == {"3.6"} and len(high) == 4
-    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
-    low = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
-    assert {r["z_min"] for r in low} == {"3.0"} and len(low) == 4
-    dirs = sorted(d.name for d in (tmp_path / "feedback_runs").iterdir())
+    runs = out / "feedback_runs"
+    dirs = sorted(d.name for d in runs.iterdir())
     assert len(dirs) == 2 and dirs[1].endswith("_zmin=3.6"), dirs
-    runs = tmp_path / "feedback_runs"
+    real = list(csv.DictReader(open(out / "feedback_shift_realizations.csv")))
+    assert {r["z_min"] for r in real} == {"3.0"} and len(real) == 4  # the lower floor's
+    high = sorted((runs / dirs[1]).glob("*.h5"))
+    assert len(high) == 4
     for h in high:
-        lo = next(r for r in low if (r["c"], r["seed"]) == (h["c"], h["seed"]))
-        assert float(lo["z_end"]) < float(h["z_end"]) <= 3.6
-        eh = read_run(runs / h["file"])["events"]
-        el = read_run(runs / lo["file"])["events"]
+        eh = read_run(h)["events"]
+        el = read_run(runs / dirs[0] / h.name)["events"]  # the same run, floor 3.0
+        assert el["z"][-1] < eh["z"][-1] <= 3.6
         for col in ("z", "t", "sigma_xy"):
             np.testing.assert_array_equal(eh[col], el[col][: len(eh)])
 
 
-def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path):
+def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path,
+                                                                       feedback_smoke):
     """The replayed topologies give the run's own crossover from its records (the rebuilt z is
     checked at every record), the cold relaxations a finite one; a file whose seed does not
     make its starting network is refused."""
@@ -717,16 +731,14 @@ def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path)
 
     import h5py
 
-    import feedback_shift
     import replay_history
 
-    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
-    real = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
+    real = list(csv.DictReader(open(feedback_smoke / "feedback_shift_realizations.csv")))
     for r in real:
-        out = replay_history.replay(tmp_path / "feedback_runs" / r["file"], 0.0, 6.0)
+        out = replay_history.replay(feedback_smoke / "feedback_runs" / r["file"], 0.0, 6.0)
         assert out["warm"] == float(r["crossover"])
         assert np.isfinite(out["cold"]) and out["records"] > 10
-    f = tmp_path / "feedback_runs" / real[0]["file"]
+    f = feedback_smoke / "feedback_runs" / real[0]["file"]
     bad = tmp_path / "bad.h5"
     shutil.copy(f, bad)
     with h5py.File(bad, "r+") as h:
