@@ -102,7 +102,7 @@ def test_shear_cli_sigterm_keeps_the_steps_and_exits_143(tmp_path):
     out = tmp_path / "s.h5"
     proc = subprocess.Popen([sys.executable, "-m", "quasistatic.cli", "shear", "--W", "32",
                              "--z", "3.6", "--kappa", "1e-4", "--gamma-min", "0.001",
-                             "--steps-per-decade", "40", "--no-plot", "-o", str(out)],
+                             "--steps-per-decade", "10", "--no-plot", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while not out.exists() and proc.poll() is None and time.time() - t0 < 120:
@@ -115,7 +115,7 @@ def test_shear_cli_sigterm_keeps_the_steps_and_exits_143(tmp_path):
     d = qs.io.read_shear(out)
     assert d["params"]["status"].startswith("interrupted: SIGTERM after strain")
     n = len(d["records"])
-    assert 1 <= n < 121 and f"holds its {n} steps" in err
+    assert 1 <= n < 31 and f"holds its {n} steps" in err  # 30 steps in all
     assert not list(tmp_path.glob("*.lock")) and not list(tmp_path.glob("*.tmp"))
     # the command it prints continues the protocol after its last step
     import shlex

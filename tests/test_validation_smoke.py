@@ -16,7 +16,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "validation"))
 @pytest.fixture(scope="module")
 def feedback_smoke(tmp_path_factory):
     """One `feedback_shift.py --smoke` output directory, made once for the tests that only
-    read it or copy it (test_feedback_shift_smoke makes and checks its own)."""
+    read it or copy it (the tests that write into it work on a copy)."""
     import feedback_shift
 
     out = tmp_path_factory.mktemp("feedback_smoke")
@@ -179,10 +179,15 @@ def test_mode_boundary_and_mode_severing_smoke(tmp_path):
     assert (tmp_path / "mode_severing.png").stat().st_size > 1000
 
 
-def test_feedback_shift_smoke(tmp_path):
+def test_feedback_shift_smoke(tmp_path_factory, feedback_smoke):
+    """The smoke's tables (the module's one smoke output, copied: this test writes into it),
+    resuming, redrawing, --prior, --first-seed and the paper's figures from its runs."""
+    import shutil
+
     import feedback_shift
 
-    assert feedback_shift.main(["--smoke", "--out", str(tmp_path), "--workers", "1"]) == 0
+    tmp_path = tmp_path_factory.mktemp("smoke") / "out"
+    shutil.copytree(feedback_smoke, tmp_path)
     real = list(csv.DictReader(open(tmp_path / "feedback_shift_realizations.csv")))
     summ = list(csv.DictReader(open(tmp_path / "feedback_shift_summary.csv")))
     assert {"W", "gamma", "kappa", "c", "realization", "seed", "crossover", "stress_drop",
@@ -747,3 +752,86 @@ def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path,
         replay_history.replay(bad, 0.0, 6.0)
     with pytest.raises(SystemExit):
         replay_history.main([str(f), "--z-range", "3.5", "3.0"])
+
+
+def test_cracks_rayleigh_p_has_its_nominal_false_alarm_rate():
+    """Zar's p for Rayleigh's test against a Monte Carlo of uniform angles: the fraction of
+    samples with p below 0.05 and 0.01 is the level (n = 30 and 200 cuts); no band, p near 1;
+    one line, p vanishing."""
+    from cracks import rayleigh_p
+
+    rng = np.random.default_rng(3)
+    for n in (30, 200):
+        th = rng.uniform(0, 2 * np.pi, size=(20000, n))
+        R = np.abs(np.exp(1j * th).mean(axis=1))
+        p = np.array([rayleigh_p(n, r) for r in R])
+        for level in (0.05, 0.01):
+            frac = np.mean(p < level)
+            # binomial s.e. of the fraction at 20000 samples: 0.0015 (0.05), 0.0007 (0.01)
+            assert abs(frac - level) < 4 * math.sqrt(level * (1 - level) / 20000), (n, level)
+    assert rayleigh_p(200, 0.0) == 1.0
+    assert rayleigh_p(200, 0.9) < 1e-60
+    assert math.isnan(rayleigh_p(1, 0.5))
+
+
+def test_cracks_midpoints_and_band_test_on_the_lattice():
+    """Every lattice bond's midpoint lies half a bond from both its ends (minimal image) and
+    inside the reference box; all bonds together have no band (R = 0 on both axes, the
+    lattice's symmetry); the bonds of two adjacent rows are a band on y (R near 1, p
+    vanishing); a random tenth of the bonds is not one."""
+    from cracks import band_test, cut_midpoints
+
+    from quasistatic.lattice import triangular_lattice
+
+    lat = triangular_lattice(16)
+    box = lat.box(0.0)
+    L = np.array([box.Lx, box.Ly])
+    every = np.arange(lat.n_bonds)
+    mid = cut_midpoints(lat, every)
+    assert np.all((mid >= 0) & (mid < L))
+    for end in (lat.bonds[:, 0], lat.bonds[:, 1]):
+        d = mid - lat.X[end]
+        d -= np.round(d / L) * L
+        np.testing.assert_allclose(np.hypot(d[:, 0], d[:, 1]), 0.5, atol=1e-12)
+    whole = band_test(lat, every)
+    assert whole["R_y"] < 1e-12 and whole["R_x"] < 1e-12 and whole["p"] == 1.0
+    row = box.Ly / 16
+    band = every[(mid[:, 1] > 5 * row - 1e-9) & (mid[:, 1] < 6.5 * row)]
+    t = band_test(lat, band)
+    assert t["axis"] == "y" and t["R"] > 0.95 and t["p"] < 1e-30
+    assert 5 * row <= t["centre"] <= 6.5 * row
+    rnd = np.random.default_rng(0).choice(lat.n_bonds, size=lat.n_bonds // 10, replace=False)
+    assert band_test(lat, rnd)["p"] > 1e-3
+
+
+def test_cracks_reads_the_smoke_runs_and_pools_them(tmp_path, feedback_smoke, capsys):
+    """On the feedback smoke's run files: one row per run with the cuts before its stress
+    drop (never more than the run's severing events), the run's own transition, a pooled
+    line per point; a path that is no run file or directory is refused by name."""
+    import cracks
+
+    from quasistatic.io import read_run
+
+    out = tmp_path / "cracks.csv"
+    assert cracks.main([str(feedback_smoke / "feedback_runs"), "--csv", str(out)]) == 0
+    rows = list(csv.DictReader(open(out)))
+    files = sorted((feedback_smoke / "feedback_runs").rglob("*.h5"))
+    assert len(rows) == len(files) > 0
+    real = {os.path.basename(r["file"]): r
+            for r in csv.DictReader(open(feedback_smoke / "feedback_shift_realizations.csv"))}
+    for r in rows:
+        ev = read_run(next(f for f in files if f.name == r["file"]))["events"]
+        assert 0 < int(r["n_cuts"]) <= int(np.sum(ev["severed"] >= 0))
+        assert 0 <= float(r["R"]) <= 1 and 0 <= float(r["p"]) <= 1
+        assert float(r["crossover"]) == pytest.approx(float(real[r["file"]]["crossover"]))
+    text = capsys.readouterr().out
+    assert "pooled on the y axis" in text
+    pooled = cracks.pooled([{**r, **{k: float(r[k]) for k in ("W", "gamma", "kappa", "c", "z0",
+                                                              "R_y", "R_x")},
+                             "n_cuts": int(r["n_cuts"]), "localised": r["localised"] == "True"}
+                            for r in rows])
+    assert sum(g["K"] for g in pooled) == len(rows)
+    assert all(0 <= g["p_pooled"] <= 1 for g in pooled)
+    with pytest.raises(SystemExit, match="2"):
+        cracks.main([str(tmp_path / "nothing_here")])
+    assert "paths" in capsys.readouterr().err
