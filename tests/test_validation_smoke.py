@@ -832,6 +832,27 @@ def test_cracks_reads_the_smoke_runs_and_pools_them(tmp_path, feedback_smoke, ca
                             for r in rows])
     assert sum(g["K"] for g in pooled) == len(rows)
     assert all(0 <= g["p_pooled"] <= 1 for g in pooled)
-    with pytest.raises(SystemExit, match="2"):
-        cracks.main([str(tmp_path / "nothing_here")])
-    assert "paths" in capsys.readouterr().err
+    # one window over the whole run: every cut, the same R_y as the band test of all cuts;
+    # windows of 0.1 split the same cuts (those of windows with one cut are left out)
+    from quasistatic.lattice import triangular_lattice
+
+    for f in files[:2]:
+        ev = read_run(f)["events"]
+        cuts = ev["severed"][ev["severed"] >= 0]
+        (w,) = cracks.band_profile(f, dz=10.0)
+        assert w["n"] == len(cuts) and w["sigma"] == pytest.approx(1.0, rel=0.5)
+        lat = triangular_lattice(int(read_run(f)["params"]["W"]))
+        assert w["R_y"] == pytest.approx(cracks.band_test(lat, cuts)["R_y"], abs=1e-14)
+        fine = cracks.band_profile(f, dz=0.1)
+        n_windows = math.ceil((6.0 - ev["z"].min()) / 0.1) + 1
+        assert len(cuts) - n_windows <= sum(x["n"] for x in fine) <= len(cuts)
+        assert all(a["z_hi"] > b["z_hi"] for a, b in zip(fine, fine[1:]))
+    with pytest.raises(ValueError, match="dz must be > 0"):
+        cracks.band_profile(files[0], dz=0.0)
+    assert cracks.main([str(files[0]), "--profile", "0.5"]) == 0
+    assert "by window of z" in capsys.readouterr().out
+    for bad, name in (([str(tmp_path / "nothing_here")], "paths"),
+                      ([str(files[0]), "--profile", "-1"], "--profile must be > 0")):
+        with pytest.raises(SystemExit, match="2"):
+            cracks.main(bad)
+        assert name in capsys.readouterr().err

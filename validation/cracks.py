@@ -160,6 +160,69 @@ def pooled(rows, axis: str = "y") -> list[dict]:
     return out
 
 
+def band_profile(path, dz: float = 0.5, z_top: float = 6.0) -> list[dict]:
+    """Where the cuts of the run file ``path`` lie, window by window in z: the severed bonds
+    of the events with ``z_top - (k + 1) dz < z <= z_top - k dz`` (z after the event), per
+    window ``{z_hi, n, R_y, R_x, p_y, sigma, bend}`` with ``p_y`` Rayleigh's p on y (one
+    axis fixed in advance, not doubled), ``sigma`` the shear stress at the window's first
+    relaxed record over the run's starting plateau (median of its first five) and ``bend``
+    H_bend/H_total there.  Windows with fewer than two cuts are left out."""
+    if not dz > 0:
+        raise ValueError(f"dz must be > 0, got dz={dz}")
+    run = qs.read_run(path)
+    ev = run["events"]
+    lattice = qs.load_network(path, "network0").lattice
+    box = lattice.box(0.0)
+    rel = ev[(ev["relaxed"] == 1) & (ev["n_bonds"] > 0)]
+    s0 = float(np.median(rel["sigma_xy"][:5])) if len(rel) else math.nan
+    cut = ev["severed"] >= 0
+    out = []
+    k = 0
+    while len(ev) and z_top - k * dz > float(ev["z"].min()):
+        # both edges from one formula: a window's lower edge is bit for bit the next one's
+        # upper edge, so a cut on an edge falls in exactly one window
+        hi, lo = z_top - k * dz, z_top - (k + 1) * dz
+        k += 1
+        m = cut & (ev["z"] <= hi) & (ev["z"] > lo)
+        if m.sum() < 2:
+            continue
+        mid = cut_midpoints(lattice, ev["severed"][m])
+        Ry, _ = concentration(mid[:, 1], box.Ly)
+        Rx, _ = concentration(mid[:, 0], box.Lx)
+        r = rel[rel["z"] <= hi]
+        out.append(dict(z_hi=round(hi, 10), n=int(m.sum()), R_y=Ry, R_x=Rx,
+                        p_y=rayleigh_p(int(m.sum()), Ry),
+                        sigma=float(r["sigma_xy"][0] / s0) if len(r) else math.nan,
+                        bend=float(r["bend_fraction"][0]) if len(r) else math.nan))
+    return out
+
+
+def pooled_profile(files, dz: float = 0.5, z_top: float = 6.0) -> list[dict]:
+    """:func:`band_profile` of every run file, pooled per point (W, gamma, kappa, c, z0) and
+    window on y: K runs, mean R_y, mean sigma and H_bend/H_total at the window's top, and the
+    pooled p (``2 sum n R_y^2`` against chi^2 with 2K degrees of freedom)."""
+    from scipy.stats import chi2
+
+    groups: dict[tuple, list[dict]] = {}
+    for f in files:
+        p = qs.io.read_run_params(f, "paths")
+        key = (int(p["W"]), float(p["gamma"]), float(p["kappa"]), float(p["c"]),
+               float(p["z0"]))
+        for w in band_profile(f, dz, z_top):
+            groups.setdefault(key + (w["z_hi"],), []).append(w)
+    out = []
+    for key in sorted(groups, key=lambda k: (k[:5], -k[5])):
+        g = groups[key]
+        Z = sum(w["n"] * w["R_y"] ** 2 for w in g)
+        out.append(dict(zip(("W", "gamma", "kappa", "c", "z0", "z_hi"), key), K=len(g),
+                        n=int(np.mean([w["n"] for w in g])),
+                        mean_R_y=float(np.mean([w["R_y"] for w in g])),
+                        sigma=float(np.nanmean([w["sigma"] for w in g])),
+                        bend=float(np.nanmean([w["bend"] for w in g])),
+                        p_pooled=float(chi2.sf(2 * Z, 2 * len(g)))))
+    return out
+
+
 def run_files(paths) -> list[Path]:
     """The ``.h5`` run files among ``paths`` (files, or directories searched recursively)."""
     out = []
@@ -186,6 +249,9 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("paths", nargs="+", help="run files (.h5) or directories of them")
     ap.add_argument("--csv", help="write the rows here too")
+    ap.add_argument("--profile", type=float, metavar="DZ",
+                    help="also the cuts window by window in z (width DZ, from z = 6 down), "
+                         "pooled per point on y")
     ap.add_argument("--axis", choices=("y", "x"), default="y",
                     help="the axis the pooled test uses (fix it before looking; default y, "
                          "the shear plane)")
@@ -219,6 +285,17 @@ def main(argv=None) -> int:
         print(f"{g['W']:>3} {g['gamma']:>5g} {g['kappa']:>7g} {g['c']:>5g} {g['z0']:>4g} "
               f"{g['K']:>3} {g['mean_R']:7.3f} {g['n_localised']:>9} {g['n_on_axis']:>7} "
               f"{g['p_pooled']:9.1e}")
+    if a.profile is not None:
+        if not a.profile > 0:
+            ap.error(f"--profile must be > 0, got {a.profile}")
+        print(f"\nby window of z (width {a.profile:g}), pooled on y:")
+        print(f"{'W':>3} {'gamma':>5} {'c':>5} {'z0':>4} {'z in':>12} {'K':>3} {'n/run':>5} "
+              f"{'mean R_y':>8} {'sigma/s0':>8} {'bend':>5} {'p pooled':>9}")
+        for g in pooled_profile(files, a.profile):
+            win = f"({g['z_hi'] - a.profile:.2f}, {g['z_hi']:.2f}]"
+            print(f"{g['W']:>3} {g['gamma']:>5g} {g['c']:>5g} {g['z0']:>4g} {win:>12} "
+                  f"{g['K']:>3} {g['n']:>5} {g['mean_R_y']:8.3f} {g['sigma']:8.2g} "
+                  f"{g['bend']:5.2f} {g['p_pooled']:9.1e}")
     if a.csv:
         with open(a.csv, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=FIELDS)
