@@ -18,7 +18,7 @@ before the run's stress drop (``quasistatic.transition.stress_drop``: sigma a de
 its starting plateau), or all of them when the stress never dropped; ``late`` repeats the
 test on the last half of those cuts, where a crack forms.
 
-    python validation/cracks.py RUN.h5 [DIR ...] [--csv OUT.csv]
+    python validation/cracks.py RUN.h5 [DIR ...] [--csv OUT.csv] [--profile 0.5 --plot OUT.png]
 
 Prints one row per run: c, gamma, z0, the crossover z and the stress-drop z
 (``quasistatic.transition.transition_z``), H_bend/H_total at the last relaxed record above
@@ -223,6 +223,37 @@ def pooled_profile(files, dz: float = 0.5, z_top: float = 6.0) -> list[dict]:
     return out
 
 
+def plot_profile(rows, path) -> str:
+    """Figure of :func:`pooled_profile`'s ``rows``: per point (one line each), the mean R_y of
+    a window's cuts against the window's middle z, with what uniform cuts give
+    (``E R = sqrt(pi / 4n)`` at the window's mean n per run, dotted), and the shear stress at
+    the window's top over the run's start.  Returns the path written."""
+    from quasistatic.plots import _plt
+
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    pts = sorted({(r["W"], r["gamma"], r["kappa"], r["c"], r["z0"]) for r in rows})
+    for i, key in enumerate(pts):
+        g = sorted((r for r in rows if (r["W"], r["gamma"], r["kappa"], r["c"], r["z0"]) == key),
+                   key=lambda r: -r["z_hi"])
+        dz = g[0]["z_hi"] - g[1]["z_hi"] if len(g) > 1 else 0.5
+        zm = np.array([r["z_hi"] - dz / 2 for r in g])
+        col = f"C{i % 10}"
+        lab = f"W={key[0]}, $\\gamma$={key[1]:g}, c={key[3]:g}, $z_0$={key[4]:g} (K={g[0]['K']})"
+        a1.plot(zm, [r["mean_R_y"] for r in g], "o-", color=col, label=lab)
+        a1.plot(zm, [math.sqrt(math.pi / (4 * r["n"])) for r in g], ":", color=col)
+        a2.semilogy(zm, [r["sigma"] for r in g], "o-", color=col)
+    for a in (a1, a2):
+        a.set_xlabel(r"$z$ (window's middle; decreasing: time runs to the right)")
+        a.invert_xaxis()
+    a1.set_ylabel(r"mean $R_y$ of the cuts (dotted: uniform)")
+    a2.set_ylabel(r"$\sigma_{xy}$ at the window's top / at the start")
+    a1.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return str(path)
+
+
 def run_files(paths) -> list[Path]:
     """The ``.h5`` run files among ``paths`` (files, or directories searched recursively)."""
     out = []
@@ -248,24 +279,31 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("paths", nargs="+", help="run files (.h5) or directories of them")
-    ap.add_argument("--csv", help="write the rows here too")
+    ap.add_argument("--csv", help="write the rows here too (with --profile, its table to "
+                                  "CSV's name + _profile.csv)")
     ap.add_argument("--profile", type=float, metavar="DZ",
                     help="also the cuts window by window in z (width DZ, from z = 6 down), "
                          "pooled per point on y")
+    ap.add_argument("--plot", metavar="PNG", help="with --profile: draw it here")
     ap.add_argument("--axis", choices=("y", "x"), default="y",
                     help="the axis the pooled test uses (fix it before looking; default y, "
                          "the shear plane)")
     a = ap.parse_args(argv)
+    if a.plot and a.profile is None:
+        ap.error("--plot needs --profile DZ")
+    if a.profile is not None and not a.profile > 0:
+        ap.error(f"--profile must be > 0, got {a.profile}")
     try:
         files = run_files(a.paths)
     except FileNotFoundError as e:
         ap.error(str(e))
     if not files:
         ap.error(f"paths: no .h5 run file in {' '.join(a.paths)}")
-    rows = []
+    rows, good = [], []
     for f in files:
         try:
             rows.append(run_report(f))
+            good.append(f)
         except ValueError as e:        # not a severing run: say which, go on with the rest
             print(f"skipped {f}: {e}", file=sys.stderr)
     hdr = (f"{'W':>3} {'gamma':>5} {'c':>5} {'z0':>4} {'seed':>20} {'z_end':>6} {'cross':>6} "
@@ -285,22 +323,30 @@ def main(argv=None) -> int:
         print(f"{g['W']:>3} {g['gamma']:>5g} {g['kappa']:>7g} {g['c']:>5g} {g['z0']:>4g} "
               f"{g['K']:>3} {g['mean_R']:7.3f} {g['n_localised']:>9} {g['n_on_axis']:>7} "
               f"{g['p_pooled']:9.1e}")
+    prof = []
     if a.profile is not None:
-        if not a.profile > 0:
-            ap.error(f"--profile must be > 0, got {a.profile}")
         print(f"\nby window of z (width {a.profile:g}), pooled on y:")
         print(f"{'W':>3} {'gamma':>5} {'c':>5} {'z0':>4} {'z in':>12} {'K':>3} {'n/run':>5} "
               f"{'mean R_y':>8} {'sigma/s0':>8} {'bend':>5} {'p pooled':>9}")
-        for g in pooled_profile(files, a.profile):
+        prof = pooled_profile(good, a.profile)
+        for g in prof:
             win = f"({g['z_hi'] - a.profile:.2f}, {g['z_hi']:.2f}]"
             print(f"{g['W']:>3} {g['gamma']:>5g} {g['c']:>5g} {g['z0']:>4g} {win:>12} "
                   f"{g['K']:>3} {g['n']:>5} {g['mean_R_y']:8.3f} {g['sigma']:8.2g} "
                   f"{g['bend']:5.2f} {g['p_pooled']:9.1e}")
+        if a.plot:
+            print(f"wrote {plot_profile(prof, a.plot)}")
     if a.csv:
         with open(a.csv, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=FIELDS)
             w.writeheader()
             w.writerows(rows)
+        if prof:
+            stem = os.path.splitext(a.csv)[0]
+            with open(f"{stem}_profile.csv", "w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(prof[0]))
+                w.writeheader()
+                w.writerows(prof)
     return 0
 
 
