@@ -89,10 +89,17 @@ def test_bad_input_names_the_parameter(args, name):
     assert r.returncode == 2 and name in r.stderr and "Traceback" not in r.stderr
 
 
-def test_help_for_every_command():
-    for c in ("sever", "relax", "shear", "export", "plot", "sweep", "info"):
-        r = cli(c, "--help")
-        assert r.returncode == 0 and "usage" in r.stdout
+def test_help_for_every_command(capsys):
+    # one command through the interpreter as a user types it, the others in this process
+    # (a subprocess each cost ~1.4 s of imports)
+    r = cli("sever", "--help")
+    assert r.returncode == 0 and "usage" in r.stdout
+    from quasistatic.cli import main
+
+    for c in ("relax", "shear", "export", "plot", "sweep", "info"):
+        with pytest.raises(SystemExit) as e:
+            main([c, "--help"])
+        assert e.value.code == 0 and "usage" in capsys.readouterr().out, c
 
 
 def test_shear_cli_sigterm_keeps_the_steps_and_exits_143(tmp_path):

@@ -13,6 +13,7 @@ start left it unconverged; 32 such events cost that run 48 % of its time.
 import os
 
 import numpy as np
+import pytest
 
 from quasistatic.io import load_network
 from quasistatic.solvers import Status, relax
@@ -21,11 +22,18 @@ from quasistatic.solvers.relax import NEWTON_MAXITER
 DATA = os.path.join(os.path.dirname(__file__), "data", "slide_w64.h5")
 
 
+def test_the_default_cap_allows_the_long_slide():
+    """The cap this file's slide needs (over 1000 steps; the slow test runs the slide)."""
+    assert NEWTON_MAXITER > 1000
+
+
+# ~30-40 s on the 2-core machine: run on purpose (`pytest -m slow tests/test_slide.py`), and
+# after any change to the Newton/LM step or its stopping rule
+@pytest.mark.slow
 def test_a_long_slide_converges_under_the_default_cap():
     net = load_network(DATA)
     m = net.model()
     x0 = net.x.ravel()
-    assert NEWTON_MAXITER > 1000
     r = relax(m, x0)
     assert r.success and r.status == Status.SUCCESS, r.message
     assert r.fmax < 1e-10

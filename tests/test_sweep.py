@@ -286,7 +286,7 @@ def test_sigterm_to_the_sweep_alone_stops_its_workers_too(tmp_path):
     # progress save, the sweep exits 143 and leaves no worker behind (a worker still running
     # would hold its run file's lock, and the second call below would fail on it)
     spec = tmp_path / "sweep.toml"
-    spec.write_text("seed = 3\nn_seeds = 3\npaired = [\"c\"]\n[grid]\nW = 16\nz0 = 4.0\n"
+    spec.write_text("seed = 3\nn_seeds = 3\npaired = [\"c\"]\n[grid]\nW = 12\nz0 = 4.0\n"
                     "gamma = 0.2\nkappa = 1e-4\nc = [-2.0, 2.0]\n[options]\nz_min = 2.9\n"
                     "checkpoint_every = 5\n")
     out = tmp_path / "out"

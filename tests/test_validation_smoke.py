@@ -739,7 +739,7 @@ def test_replay_history_rebuilds_every_record_and_refuses_another_seed(tmp_path,
     import replay_history
 
     real = list(csv.DictReader(open(feedback_smoke / "feedback_shift_realizations.csv")))
-    for r in real:
+    for r in real[::2]:  # one run per c (realization 0 at c = 0 and 50): half the relaxations
         out = replay_history.replay(feedback_smoke / "feedback_runs" / r["file"], 0.0, 6.0)
         assert out["warm"] == float(r["crossover"])
         assert np.isfinite(out["cold"]) and out["records"] > 10
@@ -851,6 +851,14 @@ def test_cracks_reads_the_smoke_runs_and_pools_them(tmp_path, feedback_smoke, ca
         cracks.band_profile(files[0], dz=0.0)
     assert cracks.main([str(files[0]), "--profile", "0.5"]) == 0
     assert "by window of z" in capsys.readouterr().out
+    # the same runs under two directories count once
+    import shutil
+
+    shutil.copytree(feedback_smoke / "feedback_runs", tmp_path / "again")
+    assert cracks.main([str(feedback_smoke / "feedback_runs"), str(tmp_path / "again"),
+                        "--csv", str(tmp_path / "twice.csv")]) == 0
+    assert len(list(csv.DictReader(open(tmp_path / "twice.csv")))) == len(files)
+    assert "hold a run found in another too" in capsys.readouterr().err
     for bad, name in (([str(tmp_path / "nothing_here")], "paths"),
                       ([str(files[0]), "--profile", "-1"], "--profile must be > 0")):
         with pytest.raises(SystemExit, match="2"):

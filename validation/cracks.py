@@ -254,6 +254,24 @@ def plot_profile(rows, path) -> str:
     return str(path)
 
 
+def run_key(row) -> tuple:
+    """What makes a run the same run: size, strain, bending, feedback, start and seed."""
+    return (row["W"], row["gamma"], row["kappa"], row["c"], row["z0"], row["seed"])
+
+
+def distinct(rows, files):
+    """One row (and file) per run: of files holding the same run (:func:`run_key`; e.g. one
+    block with a lower floor, the same events carried further), the one that got furthest
+    (lowest ``z_end``).  Keeps the first-seen order."""
+    best: dict[tuple, int] = {}
+    for i, r in enumerate(rows):
+        k = run_key(r)
+        if k not in best or r["z_end"] < rows[best[k]]["z_end"]:
+            best[k] = i
+    keep = sorted(best.values())
+    return [rows[i] for i in keep], [files[i] for i in keep]
+
+
 def run_files(paths) -> list[Path]:
     """The ``.h5`` run files among ``paths`` (files, or directories searched recursively)."""
     out = []
@@ -306,6 +324,11 @@ def main(argv=None) -> int:
             good.append(f)
         except ValueError as e:        # not a severing run: say which, go on with the rest
             print(f"skipped {f}: {e}", file=sys.stderr)
+    n_all = len(rows)
+    rows, good = distinct(rows, good)
+    if len(rows) < n_all:
+        print(f"{n_all - len(rows)} file(s) hold a run found in another too: the one carried "
+              f"furthest kept", file=sys.stderr)
     hdr = (f"{'W':>3} {'gamma':>5} {'c':>5} {'z0':>4} {'seed':>20} {'z_end':>6} {'cross':>6} "
            f"{'drop':>6} {'bend':>5} {'n':>4} {'ax':>2} {'R':>5} {'p':>8} {'R_late':>6} "
            f"{'p_late':>8} loc")
