@@ -289,8 +289,8 @@ def run_files(paths) -> list[Path]:
 
 
 FIELDS = ["file", "W", "gamma", "kappa", "c", "z0", "seed", "z_end", "stop_reason", "crossover",
-          "stress_drop", "bend_at_drop", "n_cuts", "axis", "R", "p", "centre", "R_y", "R_x", "R_late",
-          "p_late", "axis_late", "localised"]
+          "stress_drop", "bend_at_drop", "n_cuts", "axis", "R", "p", "centre", "R_y", "R_x",
+          "R_late", "p_late", "axis_late", "localised"]
 
 
 def main(argv=None) -> int:
