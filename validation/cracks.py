@@ -135,14 +135,21 @@ def run_report(path) -> dict:
                 localised=bool((whole["p"] < P_LOCALISED) or (late["p"] < P_LOCALISED)))
 
 
+def _pooled_p(ns, Rs) -> float:
+    """Rayleigh's statistics of K independent samples pooled: ``2 sum n_k R_k^2`` against
+    chi^2 with 2K degrees of freedom."""
+    from scipy.stats import chi2
+
+    Z = sum(n * R ** 2 for n, R in zip(ns, Rs))
+    return float(chi2.sf(2 * Z, 2 * len(ns)))
+
+
 def pooled(rows, axis: str = "y") -> list[dict]:
     """Runs pooled by (W, gamma, kappa, c, z0): Rayleigh's statistic on one ``axis`` fixed
     in advance, summed, ``Z = sum_k n_k R_k^2``; under uniform cuts ``2 Z`` is about chi^2
     with ``2 K`` degrees of freedom (K runs).  One dict per group: the key, K, the mean R on
     the axis, the number of runs localised, the number whose largest R is on ``axis``, and
     the pooled p."""
-    from scipy.stats import chi2
-
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["W"], r["gamma"], r["kappa"], r["c"], r["z0"]), []).append(r)
@@ -151,12 +158,12 @@ def pooled(rows, axis: str = "y") -> list[dict]:
         g = [r for r in groups[key] if r["n_cuts"] >= 2]
         if not g:
             continue
-        Z = sum(r["n_cuts"] * r[f"R_{axis}"] ** 2 for r in g)
         out.append(dict(zip(("W", "gamma", "kappa", "c", "z0"), key), K=len(g),
                         mean_R=float(np.mean([r[f"R_{axis}"] for r in g])),
                         n_localised=sum(r["localised"] for r in g),
                         n_on_axis=sum(r["axis"] == axis for r in g),
-                        p_pooled=float(chi2.sf(2 * Z, 2 * len(g)))))
+                        p_pooled=_pooled_p([r["n_cuts"] for r in g],
+                                           [r[f"R_{axis}"] for r in g])))
     return out
 
 
@@ -201,8 +208,6 @@ def pooled_profile(files, dz: float = 0.5, z_top: float = 6.0) -> list[dict]:
     """:func:`band_profile` of every run file, pooled per point (W, gamma, kappa, c, z0) and
     window on y: K runs, mean R_y, mean sigma and H_bend/H_total at the window's top, and the
     pooled p (``2 sum n R_y^2`` against chi^2 with 2K degrees of freedom)."""
-    from scipy.stats import chi2
-
     groups: dict[tuple, list[dict]] = {}
     for f in files:
         p = qs.io.read_run_params(f, "paths")
@@ -213,13 +218,12 @@ def pooled_profile(files, dz: float = 0.5, z_top: float = 6.0) -> list[dict]:
     out = []
     for key in sorted(groups, key=lambda k: (k[:5], -k[5])):
         g = groups[key]
-        Z = sum(w["n"] * w["R_y"] ** 2 for w in g)
         out.append(dict(zip(("W", "gamma", "kappa", "c", "z0", "z_hi"), key), K=len(g),
                         n=int(np.mean([w["n"] for w in g])),
                         mean_R_y=float(np.mean([w["R_y"] for w in g])),
                         sigma=float(np.nanmean([w["sigma"] for w in g])),
                         bend=float(np.nanmean([w["bend"] for w in g])),
-                        p_pooled=float(chi2.sf(2 * Z, 2 * len(g)))))
+                        p_pooled=_pooled_p([w["n"] for w in g], [w["R_y"] for w in g])))
     return out
 
 

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import glob
 import json
 import math
@@ -355,8 +356,14 @@ def start_z(W, z0) -> float:
     it or just below, at the first removal that reaches it), but at most that of the
     lattice with one bond cut on each of its fibers, where a start of 6 begins
     (``6 - 2 n_fibers / W^2``; 2W fibers on the periodic W x W lattice: 5.875 at W = 32)."""
+    return min(float(z0), _fiber_cut_z(int(W)))
+
+
+@functools.lru_cache(maxsize=None)
+def _fiber_cut_z(W: int) -> float:
+    """z of the W x W lattice with one bond cut on each fiber (built once per W)."""
     lat = triangular_lattice(W)
-    return min(float(z0), 2.0 * (lat.n_bonds - lat.n_fibers) / lat.n_nodes)
+    return 2.0 * (lat.n_bonds - lat.n_fibers) / lat.n_nodes
 
 
 def z0_scan(summary, est="crossover") -> list[dict]:
