@@ -185,6 +185,7 @@ def test_feedback_shift_smoke(tmp_path_factory, feedback_smoke):
     import shutil
 
     import feedback_shift
+    import feedback_reduce as fr
 
     tmp_path = tmp_path_factory.mktemp("smoke") / "out"
     shutil.copytree(feedback_smoke, tmp_path)
@@ -247,10 +248,10 @@ def test_feedback_shift_smoke(tmp_path_factory, feedback_smoke):
     assert list(csv.DictReader(open(late / "red" / "feedback_shift_summary.csv"))) == summ
     with pytest.raises(SystemExit):
         feedback_shift.main(["--smoke", "--first-seed", "2", "--out", str(late)])
-    rows = feedback_shift.read_realizations_csv(str(prior))
+    rows = fr.read_realizations_csv(str(prior))
     fake = [dict(r, crossover=r["crossover"] + 1.0) for r in rows]
-    assert feedback_shift.merge_rows(rows, fake) == rows
-    assert len(feedback_shift.merge_rows(rows[:1], fake)) == len(rows)
+    assert fr.merge_rows(rows, fake) == rows
+    assert len(fr.merge_rows(rows[:1], fake)) == len(rows)
     with pytest.raises(SystemExit):
         feedback_shift.main(["--reduce-only", "--out", str(alone), "--prior",
                              str(tmp_path / "missing.csv")])
@@ -291,7 +292,7 @@ def test_feedback_shift_pairing_removes_the_shared_scatter():
     """Synthetic z*: realization r has a network offset a_r shared by every c; the paired
     shift recovers the true shift with the scatter of the noise only, the unpaired one
     carries the offsets' scatter."""
-    import feedback_shift
+    import feedback_reduce as fr
 
     rng = np.random.default_rng(3)
     a = rng.normal(0, 0.1, 6)      # network-to-network scatter of z*
@@ -303,14 +304,14 @@ def test_feedback_shift_pairing_removes_the_shared_scatter():
             rows.append(dict(W=32, gamma=0.2, kappa=1e-5, z0=3.9, c=c, seed=100 + r,
                              unconverged=0, crossover=z, stress_drop=z + 0.03,
                              peak_nonaffinity=math.nan))
-    s = {x["c"]: x for x in feedback_shift.summarize(rows)}[-50.0]
+    s = {x["c"]: x for x in fr.summarize(rows)}[-50.0]
     d = eps[1] - eps[0]
     assert s["crossover_shift"] == pytest.approx(-0.2 + d.mean(), abs=1e-12)
     assert s["crossover_shift_sem"] == pytest.approx(d.std(ddof=1) / np.sqrt(6))
     assert s["crossover_shift_sem"] < 0.01 < s["crossover_shift_unpaired_sem"]
     assert s["crossover_shift_n"] == 6
     # a realization missing at c = 0 is left out of the pairs, not of z*(c)
-    s = {x["c"]: x for x in feedback_shift.summarize(rows[1:])}[-50.0]
+    s = {x["c"]: x for x in fr.summarize(rows[1:])}[-50.0]
     assert s["crossover_shift_n"] == 5 and s["crossover_n"] == 6
     assert np.isnan(s["peak_nonaffinity_shift"])
 
@@ -410,7 +411,7 @@ def test_bench_solve_variants_solve_the_same_system():
 
 
 def test_feedback_shift_comparisons_pair_points_that_differ_in_one_parameter():
-    import feedback_shift as fs
+    import feedback_reduce as fr
 
     def pt(W, k, c, d, e):
         return dict(W=W, gamma=0.2, kappa=k, c=c, crossover_shift=d, crossover_shift_sem=e,
@@ -418,7 +419,7 @@ def test_feedback_shift_comparisons_pair_points_that_differ_in_one_parameter():
     summ = [pt(32, 1e-5, 0.0, 0.0, 0.0), pt(32, 1e-5, 50.0, 0.10, 0.03),
             pt(32, 1e-4, 50.0, 0.14, 0.04), pt(64, 1e-5, 50.0, 0.13, 0.0),
             pt(64, 1e-4, -50.0, -0.2, 0.01)]  # no partner: left out
-    rows = fs.comparisons(summ)
+    rows = fr.comparisons(summ)
     by = {r["varied"]: r for r in rows}
     assert len(rows) == 2 and set(by) == {"kappa", "W"}
     k = by["kappa"]
@@ -428,7 +429,7 @@ def test_feedback_shift_comparisons_pair_points_that_differ_in_one_parameter():
     w = by["W"]
     assert (w["W"], w["to"]) == (32, 64) and w["sem"] == pytest.approx(0.03)
     assert w["z"] == pytest.approx(1.0)
-    md = fs.comparisons_markdown(rows)
+    md = fr.comparisons_markdown(rows)
     assert "kappa = 1e-05, W = 32 -> 64" in md and "| +0.8 |" in md
 
 
@@ -511,7 +512,7 @@ def test_bench_alpha_smoke_and_bad_input(capsys):
 
 
 def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
-    import feedback_shift as fs
+    import feedback_reduce as fr
 
     def row(c, a, b, se, est="crossover", varied="W", n_b=3):
         # the combined s.e. split equally between the sizes
@@ -525,7 +526,7 @@ def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
             row(-20, -0.02, -0.01, 0.01, n_b=2),  # two realizations: left out
             row(50, 0.1, 0.2, 0.05, varied="kappa"),  # not a W pair
             row(50, 0.1, 0.4, 0.1, est="stress_drop")]
-    t = {x["estimator"]: x for x in fs.size_trend(rows)}
+    t = {x["estimator"]: x for x in fr.size_trend(rows)}
     c = t["crossover"]
     assert (c["n"], c["larger"]) == (3, 1)
     assert c["chi2"] == pytest.approx(4 + 4 + 1)
@@ -544,12 +545,12 @@ def test_feedback_shift_size_trend_counts_the_pairs_by_hand():
     assert c["mean_zt"] == pytest.approx((-z2 + z2 - z1) / 3)
     assert c["p_t"] == pytest.approx(stats.chi2.sf(c["chi2_t"], 3)) and c["p_t"] > c["p"]
     assert c["p_larger"] == pytest.approx(1.0)  # 1 of 3: P(<= 1) + P(>= 2) = 1/2 + 1/2
-    md = fs.trend_markdown(fs.size_trend(rows))
+    md = fr.trend_markdown(fr.size_trend(rows))
     assert "| crossover | 32 -> 64 | 3 | 9.0" in md and "1 of 3 (p = 1)" in md
 
 
 def test_feedback_shift_kappa_trend_keeps_the_sizes_apart():
-    import feedback_shift as fs
+    import feedback_reduce as fr
 
     def row(W, c, a, b, se, varied="kappa"):
         return dict(estimator="crossover", varied=varied, W=W, kappa=1e-5,
@@ -560,16 +561,16 @@ def test_feedback_shift_kappa_trend_keeps_the_sizes_apart():
             row(32, 50, 0.20, 0.17, 0.03),      # smaller: sign(c) z = -1
             row(64, -50, -0.25, -0.26, 0.01),   # larger: +1
             row(32, 50, 0.1, 0.5, 0.1, varied="W")]  # a W pair: not in the kappa trend
-    t = fs.kappa_trend(rows)
+    t = fr.kappa_trend(rows)
     assert [(x["W"], x["kappa"], x["to"], x["n"], x["larger"]) for x in t] == \
         [(32, 1e-5, 1e-4, 2, 1), (64, 1e-5, 1e-4, 1, 1)]
     assert t[0]["chi2"] == pytest.approx(4 + 1) and t[0]["mean_zs"] == pytest.approx(0.5)
     assert t[1]["mean_zs"] == pytest.approx(1.0) and all(x["varied"] == "kappa" for x in t)
-    assert [x["n"] for x in fs.size_trend(rows)] == [1]
-    md = fs.trend_markdown(t)
+    assert [x["n"] for x in fr.size_trend(rows)] == [1]
+    md = fr.trend_markdown(t)
     assert "| kappa |" in md and "| crossover | 1e-05 -> 0.0001 at W = 32 | 2 | 5.0" in md
     with pytest.raises(ValueError, match="varied must be 'W' or 'kappa'"):
-        fs.trend(rows, "gamma")
+        fr.trend(rows, "gamma")
 
 
 def test_factor_structure_smoke_and_bad_input(capsys):
@@ -586,7 +587,7 @@ def test_factor_structure_smoke_and_bad_input(capsys):
 
 
 def test_feedback_shift_grid_table_places_each_point_in_its_cell():
-    import feedback_shift
+    import feedback_reduce as fr
 
     def pt(W, kappa, gamma, c, v, e, n):
         return dict(W=W, kappa=kappa, gamma=gamma, c=c, crossover_shift=v,
@@ -596,7 +597,7 @@ def test_feedback_shift_grid_table_places_each_point_in_its_cell():
             pt(64, 1e-5, 0.2, 20.0, 0.025, 0.008, 5), pt(64, 1e-4, 0.05, 20.0, 0.011, 0.012, 5),
             pt(64, 1e-4, 0.05, -50.0, -0.031, 0.008, 16), pt(64, 1e-4, 0.2, -50.0, -0.03, 0.01, 4),
             pt(32, 1e-5, 0.2, 50.0, math.nan, math.nan, 0)]
-    md = feedback_shift.shift_grid_markdown(summ)
+    md = fr.shift_grid_markdown(summ)
     t64 = md.split("W = 64:")[1]
     rows = {tuple(c.strip() for c in ln.strip("|").split("|")[:2]):
             [c.strip() for c in ln.strip("|").split("|")[2:]]
@@ -615,7 +616,7 @@ def test_feedback_shift_grid_table_places_each_point_in_its_cell():
 def test_feedback_shift_z0_scan_slopes_and_main_start():
     """A synthetic z0 scan: the shift grows linearly with the start, z*(0) does not; the
     slopes, the chi^2 of z*(0) and the choice of one start per point are checked by hand."""
-    import feedback_shift as fs
+    import feedback_reduce as fr
 
     def pt(z0, c, z, e, d, de, n=6):
         return dict(W=32, gamma=0.2, kappa=1e-5, z0=z0, c=c, n=6, crossover=z, crossover_sem=e,
@@ -632,7 +633,7 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     summ += [pt(z, -50.0, zr - 0.5 * (z - 3.8), 0.02, -0.5 * (z - 3.8), 0.01)
              for z, zr in zip(z0s, z_ref)]
     summ.append(pt(5.0, -50.0, 3.3, math.nan, -0.2, math.nan, n=1))
-    scan = {r["c"]: r for r in fs.z0_scan(summ)}
+    scan = {r["c"]: r for r in fr.z0_scan(summ)}
     assert scan[-50.0]["slope"] == pytest.approx(-0.5, abs=1e-12)
     assert scan[-50.0]["z0s"] == z0s  # the censored start left out
     del scan[-50.0]
@@ -647,10 +648,10 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     assert scan[0.0]["slope"] == pytest.approx(b)
     # one start per point for the grid: the window's z0 (3.9 at gamma = 0.2), and the only
     # one at gamma = 0.1
-    main = fs.main_z0(summ)
+    main = fr.main_z0(summ)
     assert sorted((s["gamma"], s["z0"], s["c"]) for s in main) == [
         (0.1, 4.1, 0.0), (0.2, 3.9, -50.0), (0.2, 3.9, 0.0), (0.2, 3.9, 50.0)]
-    md = fs.z0_markdown(summ)
+    md = fr.z0_markdown(summ)
     assert "| 4.6 | 3.490 ± 0.020 (6) | **-0.400 ± 0.010 (6)** | **+0.250 ± 0.010 (6)** |" in md
     assert "c = +50: dΔz*/dz0 = +0.250 ± " in md
     assert "| 5 | - | -0.200 (1); 5 of 6 runs stopped before it | - |" in md
@@ -667,15 +668,15 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     from quasistatic.network import make_network
 
     top_z = make_network(32, 6.0, kappa=1e-5, seed=3).z
-    assert fs.start_z(32, 6.0) == pytest.approx(top_z, abs=1e-12) and top_z < 6
-    assert fs.start_z(32, 4.6) == 4.6
+    assert fr.start_z(32, 6.0) == pytest.approx(top_z, abs=1e-12) and top_z < 6
+    assert fr.start_z(32, 4.6) == 4.6
     d = 0.05 + 0.25 * (top_z - 3.8)
     top = [pt(6.0, 0.0, 3.50, 0.02, 0.0, 0.0), pt(6.0, 50.0, 3.50 + d, 0.02, d, 0.01)]
-    scan6 = {r["c"]: r for r in fs.z0_scan(summ + top)}
+    scan6 = {r["c"]: r for r in fr.z0_scan(summ + top)}
     assert scan6[50.0]["slope"] == pytest.approx(0.25, abs=1e-12)
     assert scan6[50.0]["z0s"][-1] == pytest.approx(top_z, abs=1e-12)
-    assert f"| 6 (starts at {top_z:.3f}) |" in fs.z0_markdown(summ + top)
-    assert fs.z0_markdown(main) == "" and fs.z0_scan(main) == []
+    assert f"| 6 (starts at {top_z:.3f}) |" in fr.z0_markdown(summ + top)
+    assert fr.z0_markdown(main) == "" and fr.z0_scan(main) == []
 
 
 def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):

@@ -31,7 +31,7 @@ import numpy as np
 
 import quasistatic as qs
 import quasistatic.severing as sv
-from feedback_shift import WINDOW  # the study's windows: (z0, z_min, sigma_min) per strain
+from feedback_spec import WINDOW  # the study's windows: (z0, z_min, sigma_min) per strain
 from quasistatic.severing import EVENT_FTOL_MAX, SeverParams, log_rates
 from quasistatic.solvers import relax
 from quasistatic.transition import first_crossing, mean_sem, stress_drop

@@ -93,7 +93,7 @@ def study_tables(runs, W) -> dict:
     ``feedback_shift.py`` left under ``runs`` (its block directories; a run in two blocks
     counted once).  These runs are windowed: each strain starts at its own z0 and stops
     early after the stress drop (docs/validation.md section 3b)."""
-    from feedback_shift import finished_runs
+    from feedback_reduce import finished_runs
 
     from quasistatic.io import read_run
 
