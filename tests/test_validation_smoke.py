@@ -330,7 +330,7 @@ def test_critical_exponents_smoke(tmp_path):
         assert np.all(K0 > 0) and K0[-1] > K0[0]
         for k in (1e-5, 1e-4):
             d = r[f"kappa={k:g}"]
-            dg, K = np.asarray(d["dgamma"]), np.asarray(d["K"])
+            K = np.asarray(d["K"])
             # with bending: stiff everywhere, bending-dominated (K of order kappa) far below
             # gamma_c, stretching-dominated above (K of the kappa = 0 curve)
             assert np.all(K > 0) and K[0] < 100 * k and K[-1] > 0.5 * K0[-1]
@@ -677,6 +677,40 @@ def test_feedback_shift_z0_scan_slopes_and_main_start():
     assert scan6[50.0]["z0s"][-1] == pytest.approx(top_z, abs=1e-12)
     assert f"| 6 (starts at {top_z:.3f}) |" in fr.z0_markdown(summ + top)
     assert fr.z0_markdown(main) == "" and fr.z0_scan(main) == []
+
+
+def test_feedback_shift_fixed_starts_table_and_figure(tmp_path):
+    """The shift against strain at fixed starts: only starts run at two or more strains,
+    a row per (start, c) and a column per strain, censored cells marked, the figure drawn."""
+    import feedback_plots as fp
+    import feedback_reduce as fr
+
+    def pt(g, z0, c, d, n_est=6):
+        z = 3.7 - g + d
+        return dict(W=32, gamma=g, kappa=1e-5, z0=z0, c=c, n=6, crossover=z,
+                    crossover_sem=0.02, crossover_n=n_est, crossover_shift=d,
+                    crossover_shift_sem=0.01 if n_est > 1 else math.nan,
+                    crossover_shift_n=n_est if c else 0)
+    summ = [pt(0.05, 4.2, 0.0, 0.0), pt(0.05, 4.2, 50.0, 0.04)]  # 4.2 at one strain only
+    for g in (0.1, 0.2):
+        for z0 in (5.0, 6.0):
+            summ += [pt(g, z0, 0.0, 0.0), pt(g, z0, 50.0, g * z0)]
+    summ += [pt(0.3, 6.0, 0.0, 0.0), pt(0.3, 6.0, 50.0, 1.8)]
+    summ.append(pt(0.2, 5.0, -50.0, -0.2, n_est=1))  # five of six runs censored
+    fs = fr.fixed_starts(summ)
+    assert sorted(fs) == [(32, 1e-5, 5.0), (32, 1e-5, 6.0)]
+    assert sorted(fs[(32, 1e-5, 6.0)]) == [0.1, 0.2, 0.3]
+    md = fr.fixed_start_markdown(summ)
+    assert "| z0 | c | gamma = 0.1 | gamma = 0.2 | gamma = 0.3 |" in md
+    assert "| 5 | +50 | **+0.500 ± 0.010 (6)** | **+1.000 ± 0.010 (6)** |  |" in md
+    assert "| 5 | -50 |  | -0.200 (1); 5 of 6 runs censored |  |" in md
+    assert "| 5 | +0 | z* = 3.600 ± 0.020 (6) | z* = 3.500 ± 0.020 (6) |  |" in md
+    top = fr.start_z(32, 6.0)
+    assert f"| 6 (starts at {top:.3f}) | +50 | **+0.600 ± 0.010 (6)** | " in md
+    assert "gamma = 0.05" not in md
+    assert fr.fixed_start_markdown(summ[:2]) == "" and fp.plot_fixed_starts(summ[:2], tmp_path) == []
+    (path,) = fp.plot_fixed_starts(summ, str(tmp_path))
+    assert os.path.getsize(path) > 5000
 
 
 def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):

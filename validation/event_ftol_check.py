@@ -161,7 +161,6 @@ def main(argv=None):
                                  cpu_exact_s=t_ex, cpu_s=t,
                                  unconverged=int(np.sum((ev["relaxed"] == 1)
                                                         & (ev["converged"] == 0)))))
-                r = rows[-1]
                 print(f"c={c:+g} seed={seed} event_ftol={rt:g}: z*(cross) {zc_e:.4f} -> {zc_r:.4f}, "
                       f"z*(drop) {zd_e:.4f} -> {zd_r:.4f}; paths part at event {first} of "
                       f"{len(ev) - 1}; CPU {t_ex:.1f} -> {t:.1f} s", flush=True)

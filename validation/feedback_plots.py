@@ -1,13 +1,13 @@
 """The feedback-shift study's figures, from the points of ``feedback_reduce.summarize``: the
-shift against gamma, c, kappa and W (:func:`plot`) and against the start z0
-(:func:`plot_z0`)."""
+shift against gamma, c, kappa and W (:func:`plot`), against the start z0 (:func:`plot_z0`) and
+against gamma at fixed starts (:func:`plot_fixed_starts`)."""
 from __future__ import annotations
 
 import os
 
 import numpy as np
 
-from feedback_reduce import start_z, z0_scan
+from feedback_reduce import fixed_starts, start_z, z0_scan
 from feedback_spec import CS, GAMMAS, KAPPAS
 
 
@@ -201,6 +201,62 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
     fig.suptitle(f"the feedback shift against the start z0, z* by {name}; mean "
                  r"$\pm$ 1 s.e. over realizations", fontsize="medium")
     path = os.path.join(out, f"feedback_shift_z0_{est}.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
+    """The shift against strain at fixed starts (:func:`feedback_reduce.fixed_starts`): a row
+    of panels per (W, kappa), a panel per c != 0, a line per start z0 (censored points left
+    out, as in :func:`plot_z0`); +- 1 s.e. of the paired differences.  Nothing without a
+    start run at two or more strains."""
+    fs = fixed_starts(summary)
+    keys = sorted({(W, k) for (W, k, _) in fs})
+    if not keys:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quasistatic.plots import tex_number
+
+    cs = sorted({c for pts in fs.values() for g in pts for c in pts[g] if c != 0})
+    if not cs:
+        return []
+    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    fig, ax = plt.subplots(len(keys), len(cs), figsize=(5.2 * len(cs), 4.2 * len(keys)),
+                           squeeze=False, layout="constrained")
+    z0s = sorted({z0 for (_, _, z0) in fs})
+    zcol = {z0: plt.cm.viridis(i / max(1, len(z0s) - 1)) for i, z0 in enumerate(z0s)}
+    for i, (W, k) in enumerate(keys):
+        for j, c in enumerate(cs):
+            a = ax[i, j]
+            for z0 in (z for (W_, k_, z) in fs if (W_, k_) == (W, k)):
+                pts = fs[(W, k, z0)]
+                cur = [(g, pts[g][c]) for g in sorted(pts)
+                       if c in pts[g] and pts[g][c][f"{est}_n"] == pts[g][c]["n"]]
+                if not cur:
+                    continue
+                x0 = start_z(W, z0)
+                lab = f"$z_0 = {z0:g}$" + ("" if x0 == z0 else f" (= {x0:.3f})")
+                a.errorbar([g for g, _ in cur], [s[f"{est}_shift"] for _, s in cur],
+                           yerr=np.nan_to_num([s[f"{est}_shift_sem"] for _, s in cur]),
+                           capsize=3, marker="o", color=zcol[z0], label=lab)
+            a.axhline(0, color="k", lw=0.5)
+            gs = [g for (W_, k_, z) in fs if (W_, k_) == (W, k) for g in fs[(W_, k_, z)]]
+            a.set_xlim(min(gs) - 0.02, max(gs) + 0.02)  # the row's strains, also where one
+            a.set_xlabel(r"shear strain $\gamma$")
+            a.set_ylabel(r"$\Delta z^* = z^*(c) - z^*(0)$")
+            a.set_title(f"({chr(ord('a') + (i * len(cs) + j) % 26)}) $c = {c:g}$, "
+                        rf"$W = {W}$, $\kappa = {tex_number(k)}$", fontsize="medium")
+            if a.get_legend_handles_labels()[0]:  # a panel may have only censored points
+                a.legend(fontsize="small")
+    fig.suptitle(f"the feedback shift against strain at fixed starts, z* by {name}; mean "
+                 r"$\pm$ 1 s.e. over realizations (censored points left out)",
+                 fontsize="medium")
+    path = os.path.join(out, f"feedback_shift_fixed_start_{est}.png")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]

@@ -293,6 +293,56 @@ def z0_markdown(summary, est="crossover") -> str:
     return "\n".join(out)
 
 
+def fixed_starts(summary) -> dict:
+    """{(W, kappa, z0): {gamma: {c: point}}} for every start z0 run at two or more strains
+    (the points of ``summary`` at that start): the shift against strain at a fixed start,
+    which the grid (each strain from its own window's start) does not give.  A fixed z0 is
+    not a fixed head start z0 - z*(0): z*(0) falls with strain, so the head start grows
+    with it (the c = 0 row of :func:`fixed_start_markdown` gives z*(0))."""
+    by = {}
+    for s in summary:
+        by.setdefault((s["W"], s["kappa"], s["z0"]), {}).setdefault(s["gamma"], {})[s["c"]] = s
+    return {k: v for k, v in sorted(by.items()) if len(v) >= 2}
+
+
+def fixed_start_markdown(summary, est="crossover") -> str:
+    """Per (W, kappa) with a start run at two or more strains: a table with a row per such
+    start z0 and c (c = 0: z*(0), mean ± s.e. (runs); c != 0: the paired shift as in
+    :func:`shift_grid_markdown`, a cell with runs that stopped before their z* marked as
+    censored) and a column per strain; "" without one."""
+    fs = fixed_starts(summary)
+    out = []
+    for (W, k) in sorted({(W, k) for (W, k, _) in fs}):
+        starts = sorted(z0 for (W_, k_, z0) in fs if (W_, k_) == (W, k))
+        gammas = sorted({g for z0 in starts for g in fs[(W, k, z0)]})
+        lines = [f"The shift against strain at a fixed start ({est.replace('_', ' ')}), "
+                 f"W = {W}, kappa = {k:g}:", "",
+                 "| z0 | c | " + " | ".join(f"gamma = {g:g}" for g in gammas) + " |",
+                 "| --- | --- | " + " | ".join("---" for _ in gammas) + " |"]
+        for z0 in starts:
+            pts = fs[(W, k, z0)]
+            x0 = start_z(W, z0)
+            label = f"{z0:g}" if x0 == z0 else f"{z0:g} (starts at {x0:.3f})"
+            for c in sorted({c for g in pts for c in pts[g]}):
+                cells = []
+                for g in gammas:
+                    s = pts.get(g, {}).get(c)
+                    if s is None:
+                        cells.append("")
+                    elif c == 0:
+                        cells.append("-" if not np.isfinite(s[est]) else
+                                     f"z* = {s[est]:.3f} ± {s[est + '_sem']:.3f} "
+                                     f"({int(s[est + '_n'])})")
+                    else:
+                        t = _shift_cell(s, est)
+                        if t != "-" and s[f"{est}_n"] < s["n"]:
+                            t += f"; {s['n'] - s[f'{est}_n']} of {s['n']} runs censored"
+                        cells.append(t)
+                lines.append(f"| {label} | {c:+g} | " + " | ".join(cells) + " |")
+        out.append("\n".join(lines) + "\n")
+    return "\n".join(out)
+
+
 def _shift_cell(s, est) -> str:
     """One point's paired shift as a table cell: "mean ± s.e. (pairs)", bold when a two-sided
     t test at the 5 % level on its pairs (n - 1 degrees of freedom) resolves it from zero;

@@ -25,7 +25,9 @@ nearest the strain's window (:func:`main_z0`); the scan gets its own table (``z0
 z*(0) and every shift per z0, the slope of each against z0) and figure
 (``feedback_shift_z0_*.png``).  c = 0 severs at random, so z*(0) by the energy crossover
 should not depend on z0 (the table gives its chi^2); the stress drop is measured against the
-starting plateau and so does depend on it.
+starting plateau and so does depend on it.  A start run at two or more strains also gets the
+shift against strain at that fixed start (``fixed_start_markdown``,
+``feedback_shift_fixed_start_*.png``): the grid's strains start at their own windows.
 
 **Windows.**  Each strain has its own start and stop, chosen around its transition
 (:data:`WINDOW`): z0 well above z_c(gamma) (at gamma = 0.05 the networks at z0 = 3.9 start
@@ -71,11 +73,12 @@ import resource
 import sys
 import time
 
-from feedback_plots import plot, plot_z0
+from feedback_plots import plot, plot_fixed_starts, plot_z0
 from feedback_reduce import (_trend_span, collect, comparisons, comparisons_markdown,
-                             kappa_trend, main_z0, markdown, merge_rows, read_realizations_csv,
-                             read_summary_csv, shift_grid_markdown, size_trend, summarize,
-                             trend, trend_markdown, write_csv, z0_markdown)
+                             fixed_start_markdown, kappa_trend, main_z0, markdown, merge_rows,
+                             read_realizations_csv, read_summary_csv, shift_grid_markdown,
+                             size_trend, summarize, trend, trend_markdown, write_csv,
+                             z0_markdown)
 from feedback_spec import CS, GAMMAS, KAPPAS, WINDOW, block_dir, block_spec, plan, window
 from quasistatic.sweep import SweepInterrupted, run_sweep
 
@@ -214,7 +217,8 @@ def main(argv=None) -> int:
     if a.plot_csv:
         summ = read_summary_csv(a.plot_csv)
         for e in ("crossover", "stress_drop"):
-            for f in plot(main_z0(summ), a.out, e) + plot_z0(summ, a.out, e):
+            for f in (plot(main_z0(summ), a.out, e) + plot_z0(summ, a.out, e)
+                      + plot_fixed_starts(summ, a.out, e)):
                 print("wrote", f)
         return 0
     runs = a.runs or os.path.join(a.out, "feedback_runs")
@@ -262,6 +266,10 @@ def main(argv=None) -> int:
             md = z0_markdown(summ_all, e)
             if md:
                 fh.write("\n" + md)
+        for e in ("crossover", "stress_drop"):
+            md = fixed_start_markdown(summ_all, e)
+            if md:
+                fh.write("\n" + md)
         for rows_e in comp_by.values():
             fh.write("\n" + comparisons_markdown(rows_e))
         for kind, where in (("W", "3i"), ("kappa", "3j")):
@@ -273,7 +281,8 @@ def main(argv=None) -> int:
              ("realizations.csv", "summary.csv", "tables.md")
              + (("comparisons.csv",) if comp else ())]
     for e in ("crossover", "stress_drop"):
-        files += plot(summ, a.out, e) + plot_z0(summ_all, a.out, e)
+        files += (plot(summ, a.out, e) + plot_z0(summ_all, a.out, e)
+                  + plot_fixed_starts(summ_all, a.out, e))
     for f in files:
         print("wrote", f)
     print(f"\n{'W':>4} {'kappa':>6} {'gamma':>5} {'z0':>4} {'c':>5} {'n':>2} {'z*(Hb/H=1/2)':>15} "
