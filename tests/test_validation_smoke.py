@@ -713,6 +713,43 @@ def test_feedback_shift_fixed_starts_table_and_figure(tmp_path):
     assert os.path.getsize(path) > 5000
 
 
+def test_feedback_shift_head_start_ratio(tmp_path):
+    """A = Delta z* / (gamma h) with h = start - z*(0): shifts built as A gamma h give A back,
+    its error the relative errors in quadrature; a start of 6 measured from where that
+    lattice starts; points of a (W, kappa) without a z0 scan stay out of the table."""
+    import feedback_plots as fp
+    import feedback_reduce as fr
+
+    def pt(W, g, z0, c, z, e, d, de, n_est=6):
+        return dict(W=W, gamma=g, kappa=1e-5, z0=z0, c=c, n=6, crossover=z, crossover_sem=e,
+                    crossover_n=n_est, crossover_shift=d, crossover_shift_sem=de,
+                    crossover_shift_n=n_est if c else 0)
+    summ = []
+    for g, z_ref in ((0.1, 3.7), (0.2, 3.5)):
+        for z0 in (4.0, 5.0, 6.0):
+            h = fr.start_z(32, z0) - z_ref
+            summ += [pt(32, g, z0, 0.0, z_ref, 0.02, 0.0, 0.0),
+                     pt(32, g, z0, 50.0, z_ref + 2 * g * h, 0.02, 2 * g * h, 0.01)]
+    summ.append(pt(32, 0.2, 5.0, -50.0, 3.0, 0.02, -0.5, 0.02, n_est=4))  # censored
+    summ += [pt(64, 0.2, 3.9, 0.0, 3.5, 0.01, 0.0, 0.0), pt(64, 0.2, 3.9, 50.0, 3.6, 0.01, 0.1, 0.01)]
+    rows = fr.head_start(summ)
+    mine = [r for r in rows if r["W"] == 32 and r["c"] == 50.0]
+    assert len(mine) == 6 and all(r["A"] == pytest.approx(2.0, rel=1e-12) for r in mine)
+    r = next(r for r in mine if r["gamma"] == 0.1 and r["z0"] == 6.0)
+    h = fr.start_z(32, 6.0) - 3.7
+    assert r["h"] == pytest.approx(h) and r["h_sem"] == 0.02
+    assert r["A_sem"] == pytest.approx(2.0 * np.hypot(0.01 / (0.2 * h), 0.02 / h))
+    cen = next(r for r in rows if r["c"] == -50.0)
+    assert cen["censored"] and cen["A"] == pytest.approx(-0.5 / (0.2 * 1.5))
+    md = fr.head_start_markdown(summ)
+    assert "W = 64" not in md  # one start there: no scan
+    assert "| +50 | 0.2 | 4 | 0.500 ± 0.020 | +0.200 ± 0.010 (6) | +2.00 ± 0.13 |" in md
+    assert "| -50 | 0.2 | 5 | 1.500 ± 0.020 | -0.500 ± 0.020 (4); censored | -1.67 ± 0.07 |" in md
+    (path,) = fp.plot_head_start(summ, str(tmp_path))
+    assert os.path.getsize(path) > 5000
+    assert fp.plot_head_start(summ[-2:], str(tmp_path)) == [] and fr.head_start_markdown(summ[-2:]) == ""
+
+
 def test_feedback_shift_z0_scan_smoke_and_bad_input(tmp_path):
     import feedback_shift
 

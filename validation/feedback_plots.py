@@ -1,13 +1,14 @@
 """The feedback-shift study's figures, from the points of ``feedback_reduce.summarize``: the
 shift against gamma, c, kappa and W (:func:`plot`), against the start z0 (:func:`plot_z0`) and
-against gamma at fixed starts (:func:`plot_fixed_starts`)."""
+against gamma at fixed starts (:func:`plot_fixed_starts`) and per unit strain against the head
+start (:func:`plot_head_start`)."""
 from __future__ import annotations
 
 import os
 
 import numpy as np
 
-from feedback_reduce import fixed_starts, start_z, z0_scan
+from feedback_reduce import fixed_starts, head_start, start_z, z0_scan
 from feedback_spec import CS, GAMMAS, KAPPAS
 
 
@@ -257,6 +258,61 @@ def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
                  r"$\pm$ 1 s.e. over realizations (censored points left out)",
                  fontsize="medium")
     path = os.path.join(out, f"feedback_shift_fixed_start_{est}.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def plot_head_start(summary, out, est="crossover") -> list[str]:
+    """The shift against the head start h = z0 - z*(0) (:func:`feedback_reduce.head_start`),
+    a row of two panels per (W, kappa) with a z0 scan: (a) Delta z* / gamma against h,
+    (b) A = Delta z* / (gamma h) against h; a marker per strain, a colour per c; censored
+    points left out.  If the shift were c's effect per event on a linear response, A would
+    depend on c and h only: the strains would fall on one curve per c.  Nothing without
+    a scan."""
+    scanned = {(r["W"], r["kappa"]) for r in z0_scan(summary, est)}
+    rows = [r for r in head_start(summary, est)
+            if (r["W"], r["kappa"]) in scanned and not r["censored"] and np.isfinite(r["A"])]
+    keys = sorted({(r["W"], r["kappa"]) for r in rows})
+    if not keys:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quasistatic.plots import tex_number
+
+    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    fig, ax = plt.subplots(len(keys), 2, figsize=(11, 4.3 * len(keys)), squeeze=False,
+                           layout="constrained")
+    marks = dict(zip(GAMMAS, "v^os"))
+    for i, (W, k) in enumerate(keys):
+        mine = [r for r in rows if (r["W"], r["kappa"]) == (W, k)]
+        for c in sorted({r["c"] for r in mine}):
+            col = plt.cm.coolwarm((c + 50) / 100)
+            for g in sorted({r["gamma"] for r in mine if r["c"] == c}):
+                cur = sorted((r for r in mine if (r["c"], r["gamma"]) == (c, g)),
+                             key=lambda r: r["h"])
+                h = [r["h"] for r in cur]
+                kw = dict(capsize=3, marker=marks.get(g, "D"), color=col, ls="-", lw=0.8,
+                          label=rf"$c = {c:g}$, $\gamma = {g:g}$")
+                ax[i, 0].errorbar(h, [r["shift"] / g for r in cur],
+                                  yerr=np.nan_to_num([r["shift_sem"] / g for r in cur]), **kw)
+                ax[i, 1].errorbar(h, [r["A"] for r in cur],
+                                  yerr=np.nan_to_num([r["A_sem"] for r in cur]), **kw)
+        ttl = rf"$W = {W}$, $\kappa = {tex_number(k)}$"
+        for j, (a, lab) in enumerate(((ax[i, 0], r"$\Delta z^* / \gamma$"),
+                                      (ax[i, 1], r"$A = \Delta z^* / (\gamma h)$"))):
+            a.axhline(0, color="k", lw=0.5)
+            a.set_xlabel(r"head start $h = z_0 - z^*(0)$")
+            a.set_ylabel(lab)
+            a.set_title(f"({chr(ord('a') + (2 * i + j) % 26)}) " + ttl, fontsize="medium")
+        ax[i, 0].set_xlim(left=0)
+        ax[i, 1].legend(fontsize="x-small", ncol=2)
+    fig.suptitle(f"the feedback shift per unit strain against the head start, z* by {name}; "
+                 r"mean $\pm$ 1 s.e. (censored points left out)", fontsize="medium")
+    path = os.path.join(out, f"feedback_shift_head_start_{est}.png")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]

@@ -343,6 +343,61 @@ def fixed_start_markdown(summary, est="crossover") -> str:
     return "\n".join(out)
 
 
+def head_start(summary, est="crossover") -> list[dict]:
+    """Every point c != 0 with its c = 0 partner (same W, gamma, kappa, z0): the head start
+    ``h = start_z(W, z0) - z*(0)`` (its s.e. that of z*(0)), the shift, and the shift per
+    unit strain and head start ``A = Delta z* / (gamma h)`` with its s.e. (the relative
+    errors of Delta z* and h in quadrature).  A z0 scan at several strains asks whether A
+    depends on gamma at a given h (the grid's strains start at their own h).  Rows: W,
+    gamma, kappa, z0, c, h, h_sem, shift, shift_sem, pairs, A, A_sem, censored (some runs
+    stopped before their z*: the shift biased towards 0)."""
+    ref = {(s["W"], s["gamma"], s["kappa"], s["z0"]): s for s in summary if s["c"] == 0}
+    out = []
+    for s in summary:
+        s0 = ref.get((s["W"], s["gamma"], s["kappa"], s["z0"]))
+        if s["c"] == 0 or s0 is None or not np.isfinite(s0[est]):
+            continue
+        h, he = start_z(s["W"], s["z0"]) - s0[est], s0[f"{est}_sem"]
+        d, de = s[f"{est}_shift"], s[f"{est}_shift_sem"]
+        A = d / (s["gamma"] * h) if h > 0 else math.nan
+        Ae = abs(A) * math.hypot(de / d, he / h) if np.isfinite(A) and d != 0 else math.nan
+        out.append(dict(W=s["W"], gamma=s["gamma"], kappa=s["kappa"], z0=s["z0"], c=s["c"],
+                        h=h, h_sem=he, shift=d, shift_sem=de,
+                        pairs=int(s[f"{est}_shift_n"]), A=A, A_sem=Ae,
+                        censored=bool(s[f"{est}_n"] < s["n"])))
+    out.sort(key=lambda r: (r["W"], r["kappa"], r["c"], r["h"]))
+    return out
+
+
+def _pm(v, e, fmt) -> str:
+    """"v ± e" in format ``fmt`` (the error with as many decimals, unsigned); "v" without
+    an error, "-" without a value."""
+    if not np.isfinite(v):
+        return "-"
+    efmt = fmt.lstrip("+")
+    return f"{v:{fmt}}" + (f" ± {e:{efmt}}" if np.isfinite(e) else "")
+
+
+def head_start_markdown(summary, est="crossover") -> str:
+    """:func:`head_start` as one table per (W, kappa) that has a z0 scan (:func:`z0_scan`):
+    a row per point, by c and then h; "" without a scan."""
+    scanned = {(r["W"], r["kappa"]) for r in z0_scan(summary, est)}
+    rows = [r for r in head_start(summary, est) if (r["W"], r["kappa"]) in scanned]
+    out = []
+    for (W, k) in sorted({(r["W"], r["kappa"]) for r in rows}):
+        lines = [f"The shift per unit strain and head start ({est.replace('_', ' ')}), "
+                 f"W = {W}, kappa = {k:g} (h = z0 - z*(0), A = Δz* / (gamma h)):", "",
+                 "| c | gamma | z0 | h | Δz* | A |", "| --- | --- | --- | --- | --- | --- |"]
+        for r in (r for r in rows if (r["W"], r["kappa"]) == (W, k)):
+            cen = "; censored" if r["censored"] else ""
+            lines.append(f"| {r['c']:+g} | {r['gamma']:g} | {r['z0']:g} | "
+                         f"{_pm(r['h'], r['h_sem'], '.3f')} | "
+                         f"{_pm(r['shift'], r['shift_sem'], '+.3f')} ({r['pairs']}){cen} | "
+                         f"{_pm(r['A'], r['A_sem'], '+.2f')} |")
+        out.append("\n".join(lines) + "\n")
+    return "\n".join(out)
+
+
 def _shift_cell(s, est) -> str:
     """One point's paired shift as a table cell: "mean ± s.e. (pairs)", bold when a two-sided
     t test at the 5 % level on its pairs (n - 1 degrees of freedom) resolves it from zero;

@@ -27,7 +27,10 @@ z*(0) and every shift per z0, the slope of each against z0) and figure
 should not depend on z0 (the table gives its chi^2); the stress drop is measured against the
 starting plateau and so does depend on it.  A start run at two or more strains also gets the
 shift against strain at that fixed start (``fixed_start_markdown``,
-``feedback_shift_fixed_start_*.png``): the grid's strains start at their own windows.
+``feedback_shift_fixed_start_*.png``): the grid's strains start at their own windows; and
+every point of a scanned (W, kappa) the shift per unit strain and head start,
+A = Delta z* / (gamma h) with h = z0 - z*(0) (``head_start_markdown``,
+``feedback_shift_head_start_*.png``).
 
 **Windows.**  Each strain has its own start and stop, chosen around its transition
 (:data:`WINDOW`): z0 well above z_c(gamma) (at gamma = 0.05 the networks at z0 = 3.9 start
@@ -73,12 +76,12 @@ import resource
 import sys
 import time
 
-from feedback_plots import plot, plot_fixed_starts, plot_z0
+from feedback_plots import plot, plot_fixed_starts, plot_head_start, plot_z0
 from feedback_reduce import (_trend_span, collect, comparisons, comparisons_markdown,
-                             fixed_start_markdown, kappa_trend, main_z0, markdown, merge_rows,
-                             read_realizations_csv, read_summary_csv, shift_grid_markdown,
-                             size_trend, summarize, trend, trend_markdown, write_csv,
-                             z0_markdown)
+                             fixed_start_markdown, head_start_markdown, kappa_trend, main_z0,
+                             markdown, merge_rows, read_realizations_csv, read_summary_csv,
+                             shift_grid_markdown, size_trend, summarize, trend,
+                             trend_markdown, write_csv, z0_markdown)
 from feedback_spec import CS, GAMMAS, KAPPAS, WINDOW, block_dir, block_spec, plan, window
 from quasistatic.sweep import SweepInterrupted, run_sweep
 
@@ -218,7 +221,7 @@ def main(argv=None) -> int:
         summ = read_summary_csv(a.plot_csv)
         for e in ("crossover", "stress_drop"):
             for f in (plot(main_z0(summ), a.out, e) + plot_z0(summ, a.out, e)
-                      + plot_fixed_starts(summ, a.out, e)):
+                      + plot_fixed_starts(summ, a.out, e) + plot_head_start(summ, a.out, e)):
                 print("wrote", f)
         return 0
     runs = a.runs or os.path.join(a.out, "feedback_runs")
@@ -267,9 +270,9 @@ def main(argv=None) -> int:
             if md:
                 fh.write("\n" + md)
         for e in ("crossover", "stress_drop"):
-            md = fixed_start_markdown(summ_all, e)
-            if md:
-                fh.write("\n" + md)
+            for md in (fixed_start_markdown(summ_all, e), head_start_markdown(summ_all, e)):
+                if md:
+                    fh.write("\n" + md)
         for rows_e in comp_by.values():
             fh.write("\n" + comparisons_markdown(rows_e))
         for kind, where in (("W", "3i"), ("kappa", "3j")):
@@ -282,7 +285,7 @@ def main(argv=None) -> int:
              + (("comparisons.csv",) if comp else ())]
     for e in ("crossover", "stress_drop"):
         files += (plot(summ, a.out, e) + plot_z0(summ_all, a.out, e)
-                  + plot_fixed_starts(summ_all, a.out, e))
+                  + plot_fixed_starts(summ_all, a.out, e) + plot_head_start(summ_all, a.out, e))
     for f in files:
         print("wrote", f)
     print(f"\n{'W':>4} {'kappa':>6} {'gamma':>5} {'z0':>4} {'c':>5} {'n':>2} {'z*(Hb/H=1/2)':>15} "
