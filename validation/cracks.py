@@ -235,24 +235,30 @@ def plot_profile(rows, path) -> str:
     from quasistatic.plots import _plt
 
     plt = _plt()
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True)
     pts = sorted({(r["W"], r["gamma"], r["kappa"], r["c"], r["z0"]) for r in rows})
-    for i, key in enumerate(pts):
+    # a colour per c (as the study's figures), a marker and line per strain: with four
+    # strains and three c a cycle of ten colours would repeat
+    gammas = sorted({k[1] for k in pts})
+    for key in pts:
         g = sorted((r for r in rows if (r["W"], r["gamma"], r["kappa"], r["c"], r["z0"]) == key),
                    key=lambda r: -r["z_hi"])
         dz = g[0]["z_hi"] - g[1]["z_hi"] if len(g) > 1 else 0.5
         zm = np.array([r["z_hi"] - dz / 2 for r in g])
-        col = f"C{i % 10}"
-        lab = f"W={key[0]}, $\\gamma$={key[1]:g}, c={key[3]:g}, $z_0$={key[4]:g} (K={g[0]['K']})"
-        a1.plot(zm, [r["mean_R_y"] for r in g], "o-", color=col, label=lab)
-        a1.plot(zm, [math.sqrt(math.pi / (4 * r["n"])) for r in g], ":", color=col)
-        a2.semilogy(zm, [r["sigma"] for r in g], "o-", color=col)
+        c = key[3]
+        col = "0.45" if c == 0 else plt.cm.coolwarm(min(1.0, max(0.0, (c + 50) / 100)))
+        j = gammas.index(key[1])
+        mk, ls = "v^osDP"[j % 6], ("-", "--", "-.", (0, (5, 1)), (0, (1, 1)))[j % 5]
+        lab = f"W={key[0]}, $\\gamma$={key[1]:g}, c={c:g}, $z_0$={key[4]:g} (K={g[0]['K']})"
+        a1.plot(zm, [r["mean_R_y"] for r in g], marker=mk, ls=ls, color=col, label=lab)
+        a1.plot(zm, [math.sqrt(math.pi / (4 * r["n"])) for r in g], ":", color=col, lw=0.7)
+        a2.semilogy(zm, [r["sigma"] for r in g], marker=mk, ls=ls, color=col)
     for a in (a1, a2):
         a.set_xlabel(r"$z$ (window's middle; decreasing: time runs to the right)")
         a.invert_xaxis()
     a1.set_ylabel(r"mean $R_y$ of the cuts (dotted: uniform)")
     a2.set_ylabel(r"$\sigma_{xy}$ at the window's top / at the start")
-    a1.legend(fontsize=7)
+    a1.legend(fontsize=6, ncol=2 if len(pts) > 6 else 1)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return str(path)
