@@ -12,6 +12,21 @@ from feedback_reduce import fixed_starts, head_start, start_z, z0_scan
 from feedback_spec import CS, GAMMAS, KAPPAS
 
 
+#: the estimators' names on the figures
+EST_NAME = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}
+
+
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend (imported when a figure is drawn, so that the
+    reduction runs without matplotlib)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _w_style(W, W0):
     """(line style, marker face) of size W in the figures: the reference size solid."""
     return ("-", None) if W == W0 else ("--", "white")
@@ -24,12 +39,9 @@ def plot(summary, out, est="crossover") -> list[str]:
     (e) the shift at the larger size against the reference size's, point by point (the
     diagonal: no size dependence); (f) z*(0) itself against gamma.  Error bars: +- 1
     standard error (of the paired differences for the shifts)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from quasistatic.plots import LABELS, tex_number
+
+    plt = _pyplot()
 
     S = [s for s in summary if s["c"] != 0]
     if not S:
@@ -38,7 +50,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     W0 = 32 if 32 in Ws else Ws[0]
     W1 = next((W for W in Ws if W > W0), None)
     k0 = min(s["kappa"] for s in S)
-    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    name = EST_NAME[est]
     fig, ax = plt.subplots(2, 3, figsize=(15.5, 9), layout="constrained")
     col = {c: plt.cm.coolwarm((c + 50) / 100) for c in CS}
     gcol = {g: f"C{i}" for i, g in enumerate(GAMMAS)}
@@ -166,14 +178,11 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
     keys = sorted({(r["W"], r["gamma"], r["kappa"]) for r in z0_scan(summary, est)})
     if not keys:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from quasistatic.plots import tex_number
 
-    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    plt = _pyplot()
+
+    name = EST_NAME[est]
     fig, ax = plt.subplots(len(keys), 2, figsize=(10.5, 4.2 * len(keys)), squeeze=False,
                            layout="constrained")
     for i, (W, g, k) in enumerate(keys):
@@ -216,17 +225,14 @@ def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
     keys = sorted({(W, k) for (W, k, _) in fs})
     if not keys:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from quasistatic.plots import tex_number
+
+    plt = _pyplot()
 
     cs = sorted({c for pts in fs.values() for g in pts for c in pts[g] if c != 0})
     if not cs:
         return []
-    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    name = EST_NAME[est]
     fig, ax = plt.subplots(len(keys), len(cs), figsize=(5.2 * len(cs), 4.2 * len(keys)),
                            squeeze=False, layout="constrained")
     z0s = sorted({z0 for (_, _, z0) in fs})
@@ -267,23 +273,20 @@ def plot_head_start(summary, out, est="crossover") -> list[str]:
     """The shift against the head start h = z0 - z*(0) (:func:`feedback_reduce.head_start`),
     a row of two panels per (W, kappa) with a z0 scan: (a) Delta z* / gamma against h,
     (b) A = Delta z* / (gamma h) against h; a marker per strain, a colour per c; censored
-    points left out.  If the shift were c's effect per event on a linear response, A would
-    depend on c and h only: the strains would fall on one curve per c.  Nothing without
-    a scan."""
+    points left out.  If the feedback's bias per cut were proportional to the strain
+    (tensions linear in gamma, rates to first order in c times tension), A would depend on c
+    and h only: the strains would fall on one curve per c.  Nothing without a scan."""
     scanned = {(r["W"], r["kappa"]) for r in z0_scan(summary, est)}
     rows = [r for r in head_start(summary, est)
             if (r["W"], r["kappa"]) in scanned and not r["censored"] and np.isfinite(r["A"])]
     keys = sorted({(r["W"], r["kappa"]) for r in rows})
     if not keys:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from quasistatic.plots import tex_number
 
-    name = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}[est]
+    plt = _pyplot()
+
+    name = EST_NAME[est]
     fig, ax = plt.subplots(len(keys), 2, figsize=(11, 4.3 * len(keys)), squeeze=False,
                            layout="constrained")
     marks = dict(zip(GAMMAS, "v^os"))
