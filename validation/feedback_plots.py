@@ -1,6 +1,6 @@
 """The feedback-shift study's figures, from the points of ``feedback_reduce.summarize``: the
-shift against gamma, c, kappa and W (:func:`plot`), against the start z0 (:func:`plot_z0`) and
-against gamma at fixed starts (:func:`plot_fixed_starts`) and per unit strain against the head
+shift against gamma, c, kappa and W (:func:`plot`), against the start z0 (:func:`plot_z0`),
+against gamma at fixed starts (:func:`plot_fixed_starts`), and per unit strain against the head
 start (:func:`plot_head_start`)."""
 from __future__ import annotations
 
@@ -228,7 +228,6 @@ def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
     from quasistatic.plots import tex_number
 
     plt = _pyplot()
-
     cs = sorted({c for pts in fs.values() for g in pts for c in pts[g] if c != 0})
     if not cs:
         return []
