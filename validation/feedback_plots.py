@@ -27,6 +27,13 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path) -> list[str]:
+    """Write ``fig`` to ``path`` (110 dpi) and close it; ``[path]``."""
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
 def _w_style(W, W0):
     """(line style, marker face) of size W in the figures: the reference size solid."""
     return ("-", None) if W == W0 else ("--", "white")
@@ -165,10 +172,7 @@ def plot(summary, out, est="crossover") -> list[str]:
     fig.suptitle(f"feedback shift of the transition, z* by {name}; "
                  r"mean $\pm$ 1 s.e. (of paired differences for the shifts) over realizations",
                  fontsize="medium")
-    path = os.path.join(out, f"feedback_shift_{est}.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return _save(plt, fig, os.path.join(out, f"feedback_shift_{est}.png"))
 
 
 def plot_z0(summary, out, est="crossover") -> list[str]:
@@ -210,10 +214,7 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
             a.legend(fontsize="small")
     fig.suptitle(f"the feedback shift against the start z0, z* by {name}; mean "
                  r"$\pm$ 1 s.e. over realizations", fontsize="medium")
-    path = os.path.join(out, f"feedback_shift_z0_{est}.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return _save(plt, fig, os.path.join(out, f"feedback_shift_z0_{est}.png"))
 
 
 def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
@@ -262,10 +263,7 @@ def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
     fig.suptitle(f"the feedback shift against strain at fixed starts, z* by {name}; mean "
                  r"$\pm$ 1 s.e. over realizations (censored points left out)",
                  fontsize="medium")
-    path = os.path.join(out, f"feedback_shift_fixed_start_{est}.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return _save(plt, fig, os.path.join(out, f"feedback_shift_fixed_start_{est}.png"))
 
 
 def plot_head_start(summary, out, est="crossover") -> list[str]:
@@ -314,7 +312,4 @@ def plot_head_start(summary, out, est="crossover") -> list[str]:
         ax[i, 1].legend(fontsize="x-small", ncol=2)
     fig.suptitle(f"the feedback shift per unit strain against the head start, z* by {name}; "
                  r"mean $\pm$ 1 s.e. (censored points left out)", fontsize="medium")
-    path = os.path.join(out, f"feedback_shift_head_start_{est}.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return _save(plt, fig, os.path.join(out, f"feedback_shift_head_start_{est}.png"))
