@@ -16,17 +16,6 @@ from feedback_spec import CS, GAMMAS, KAPPAS
 EST_NAME = {"crossover": r"$H_\mathrm{bend}/H = 1/2$", "stress_drop": "stress drop"}
 
 
-def _pyplot():
-    """matplotlib.pyplot on the Agg backend (imported when a figure is drawn, so that the
-    reduction runs without matplotlib)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _save(plt, fig, path) -> list[str]:
     """Write ``fig`` to ``path`` (110 dpi) and close it; ``[path]``."""
     fig.savefig(path, dpi=110)
@@ -46,9 +35,9 @@ def plot(summary, out, est="crossover") -> list[str]:
     (e) the shift at the larger size against the reference size's, point by point (the
     diagonal: no size dependence); (f) z*(0) itself against gamma.  Error bars: +- 1
     standard error (of the paired differences for the shifts)."""
-    from quasistatic.plots import LABELS, tex_number
+    from quasistatic.plots import LABELS, _plt, tex_number
 
-    plt = _pyplot()
+    plt = _plt()  # Agg, imported only when a figure is drawn
 
     S = [s for s in summary if s["c"] != 0]
     if not S:
@@ -182,10 +171,9 @@ def plot_z0(summary, out, est="crossover") -> list[str]:
     keys = sorted({(r["W"], r["gamma"], r["kappa"]) for r in z0_scan(summary, est)})
     if not keys:
         return []
-    from quasistatic.plots import tex_number
+    from quasistatic.plots import _plt, tex_number
 
-    plt = _pyplot()
-
+    plt = _plt()  # Agg, imported only when a figure is drawn
     name = EST_NAME[est]
     fig, ax = plt.subplots(len(keys), 2, figsize=(10.5, 4.2 * len(keys)), squeeze=False,
                            layout="constrained")
@@ -226,9 +214,9 @@ def plot_fixed_starts(summary, out, est="crossover") -> list[str]:
     keys = sorted({(W, k) for (W, k, _) in fs})
     if not keys:
         return []
-    from quasistatic.plots import tex_number
+    from quasistatic.plots import _plt, tex_number
 
-    plt = _pyplot()
+    plt = _plt()  # Agg, imported only when a figure is drawn
     cs = sorted({c for pts in fs.values() for g in pts for c in pts[g] if c != 0})
     if not cs:
         return []
@@ -279,10 +267,9 @@ def plot_head_start(summary, out, est="crossover") -> list[str]:
     keys = sorted({(r["W"], r["kappa"]) for r in rows})
     if not keys:
         return []
-    from quasistatic.plots import tex_number
+    from quasistatic.plots import _plt, tex_number
 
-    plt = _pyplot()
-
+    plt = _plt()  # Agg, imported only when a figure is drawn
     name = EST_NAME[est]
     fig, ax = plt.subplots(len(keys), 2, figsize=(11, 4.3 * len(keys)), squeeze=False,
                            layout="constrained")
